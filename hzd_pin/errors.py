@@ -1,0 +1,25 @@
+"""Typed exceptions of hzd-pin.
+
+Every error a user can cause (bad URDF, bad ground definition, out-of-range
+parameter, gait file of another version, ...) is raised as a subclass of
+:class:`HzdPinError` with a one-line message that says what is wrong and what
+to do.  The CLI turns these into one line on stderr and a non-zero exit.
+"""
+
+__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError"]
+
+
+class HzdPinError(Exception):
+    """Base class of all user-facing hzd-pin errors."""
+
+
+class UrdfError(HzdPinError):
+    """The URDF file is missing, unreadable or malformed."""
+
+
+class TopologyError(HzdPinError):
+    """The URDF describes a robot that is not a planar five-link biped."""
+
+
+class GroundModelError(HzdPinError, ValueError):
+    """A ground/contact law definition is unknown, incomplete or out of range."""

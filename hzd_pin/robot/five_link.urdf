@@ -1,0 +1,1 @@
+../../robot/five_link.urdf
