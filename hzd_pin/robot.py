@@ -15,12 +15,19 @@ of ``(q, v, ...)`` that return fresh NumPy arrays:
 
 Planar root
 -----------
-The floating base is three 1-DoF joints composed in one ``JointModelComposite``:
-translation along world x (``PX``), along world z (``PZ``), rotation about y (``RY``),
-attached to the URDF root link.  So ``q = v``-compatible: ``q[:3] = [x, z, pitch]`` of the
-root-link frame, ``v[:3]`` their time derivatives, followed by the URDF joints in
+The floating base is three 1-DoF joints: translation along world x (``PX``), along world
+z (``PZ``), rotation about y (``RY``), attached to the URDF root link, so ``q[:3] = [x, z,
+pitch]`` of the root-link frame, ``v[:3] = dq[:3]/dt``, followed by the URDF joints in
 Pinocchio's model order.  (``JointModelPlanar`` is not used: it lives in the x-y plane
 with ``nq = 4``.)
+
+The gait file (GAIT_FORMAT.md) names this root a ``JointModelComposite`` of PX, PZ, RY.
+We build it as the equivalent chain of three joints joined by massless bodies
+(:func:`planar_root_model`): same ``q``, ``v``, kinematics and dynamics to round-off
+(tested against :func:`planar_composite_model`), but Pinocchio's *analytical derivatives*
+(RNEA/ABA derivatives) are only correct on the chain -- they assume a joint's motion
+subspace is constant in its own frame, which fails for a composite joint whose rotation
+follows its translations (measured: d(ABA)/dq off by O(10) in the pitch column).
 
 Sign conventions (x forward, y to the robot's left, z up; every angle is a rotation about
 +y, right-handed, so a positive angle turns +z towards +x):
@@ -51,7 +58,8 @@ __all__ = [
     "FiveLinkRobot",
     "LegIndices",
     "default_urdf_path",
-    "planar_root_joint",
+    "planar_root_model",
+    "planar_composite_model",
     "GRAVITY",
     "N_LINKS",
     "N_ACTUATED",
@@ -74,13 +82,39 @@ def default_urdf_path() -> Path:
     return Path(__file__).resolve().parent / "robot" / "five_link.urdf"
 
 
-def planar_root_joint() -> pin.JointModelComposite:
-    """The planar root: PX, PZ, RY composed (world x, world z, pitch about y)."""
+def _load_urdf_model(path: Path, root_joint=None, root_name: str = "root") -> pin.Model:
+    try:
+        if root_joint is None:
+            return pin.buildModelFromUrdf(str(path))
+        return pin.buildModelFromUrdf(str(path), root_joint, root_name)
+    except (RuntimeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UrdfError(f"Pinocchio cannot load URDF {path.name}: {first}") from None
+
+
+def planar_root_model(path: Path) -> pin.Model:
+    """The URDF on a planar root built as a chain PX -> PZ -> RY (massless links between).
+
+    Joint names ``root_x``, ``root_z``, ``root_pitch``; ``q[:3] = [x, z, pitch]``.
+    """
+    base = pin.Model()
+    jx = base.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), "root_x")
+    jz = base.addJoint(jx, pin.JointModelPZ(), pin.SE3.Identity(), "root_z")
+    frame = base.addFrame(pin.Frame("root_z_frame", jz, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    body = _load_urdf_model(path, pin.JointModelRY(), "root_pitch")
+    return pin.appendModel(base, body, frame, pin.SE3.Identity())
+
+
+def planar_composite_model(path: Path) -> pin.Model:
+    """The URDF on the ``JointModelComposite`` (PX, PZ, RY) root of GAIT_FORMAT.md.
+
+    Same ``q``/``v`` layout as :func:`planar_root_model`; use that one for derivatives.
+    """
     root = pin.JointModelComposite()
     root.addJoint(pin.JointModelPX())
     root.addJoint(pin.JointModelPZ())
     root.addJoint(pin.JointModelRY())
-    return root
+    return _load_urdf_model(path, root, "root")
 
 
 def _parse_urdf_xml(path: Path) -> ET.Element:
@@ -114,23 +148,18 @@ class Multibody:
     forces in N (prismatic) and N m (revolute).
     """
 
-    ROOTS = {"fixed": None, "planar": planar_root_joint}
+    ROOTS = {"fixed": lambda path: _load_urdf_model(path), "planar": planar_root_model}
+    ROOT_JOINTS = {"fixed": 0, "planar": 3}  # joints before the URDF's own
 
     def __init__(self, urdf: str | os.PathLike, root: str = "fixed"):
         if root not in self.ROOTS:
             raise ValueError(f"unknown root {root!r}; valid: {', '.join(sorted(self.ROOTS))}")
         self.urdf_path = Path(urdf)
         self._xml = _parse_urdf_xml(self.urdf_path)
-        make_root = self.ROOTS[root]
-        try:
-            if make_root is None:
-                self.model = pin.buildModelFromUrdf(str(self.urdf_path))
-            else:
-                self.model = pin.buildModelFromUrdf(str(self.urdf_path), make_root(), "root")
-        except (RuntimeError, ValueError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise UrdfError(f"Pinocchio cannot load URDF {self.urdf_path.name}: {first}") from None
+        self.model = self.ROOTS[root](self.urdf_path)
+        self.name = self._xml.get("name", self.urdf_path.stem)
         self.root = root
+        self.first_joint = 1 + self.ROOT_JOINTS[root]  # index of the first URDF joint
         self._data = self.model.createData()
 
     # ----------------------------------------------------------------- sizes
@@ -268,26 +297,30 @@ class FiveLinkRobot(Multibody):
     """
 
     def __init__(self, urdf: str | os.PathLike | None = None):
-        urdf = default_urdf_path() if urdf is None else urdf
+        urdf = Path(default_urdf_path() if urdf is None else urdf)
+        self._check_links(urdf, _parse_urdf_xml(urdf))  # before Pinocchio sees bad inertias
         super().__init__(urdf, root="planar")
-        self._check_links()
         self.legs, self.joint_signs = self._check_joints_and_feet()
         self.mass = self.total_mass
         self._foot_ids = {leg.foot: self.model.getFrameId(leg.foot) for leg in self.legs}
 
     # ------------------------------------------------------------ validation
-    def _check_links(self) -> None:
+    @staticmethod
+    def _check_links(path: Path, xml: ET.Element) -> None:
         """Five links with positive mass and inertia, every other link massless."""
-        name = self.urdf_path.name
+        name = path.name
         massive = []
-        for link in self._xml.findall("link"):
+        for link in xml.findall("link"):
             inertial = link.find("inertial")
             if inertial is None:
                 continue
             mass_el = inertial.find("mass")
-            mass = float(mass_el.get("value", "0")) if mass_el is not None else 0.0
             inertia_el = inertial.find("inertia")
-            iyy = float(inertia_el.get("iyy", "0")) if inertia_el is not None else 0.0
+            try:
+                mass = float(mass_el.get("value", "0")) if mass_el is not None else 0.0
+                iyy = float(inertia_el.get("iyy", "0")) if inertia_el is not None else 0.0
+            except ValueError as exc:
+                raise UrdfError(f"malformed URDF {name}: link '{link.get('name')}': {exc}") from None
             if mass == 0.0 and iyy == 0.0:
                 continue
             label = link.get("name")
@@ -306,11 +339,12 @@ class FiveLinkRobot(Multibody):
         """Four revolute joints about +-y, two chains root -> hip -> knee -> foot."""
         name = self.urdf_path.name
         model = self.model
-        moving = [model.names[j] for j in range(2, model.njoints)]  # 0 universe, 1 root
-        if len(moving) != N_ACTUATED or any(model.joints[j].nq != 1 for j in range(2, model.njoints)):
+        urdf_joints = range(self.first_joint, model.njoints)
+        moving = [model.names[j] for j in urdf_joints]
+        if len(moving) != N_ACTUATED or any(model.joints[j].nq != 1 for j in urdf_joints):
             raise TopologyError(
-                f"URDF {name}: a five-link biped needs exactly {N_ACTUATED} revolute joints, found "
-                f"{len(moving)} moving joints: {', '.join(moving)}"
+                f"URDF {name}: a five-link biped needs exactly {N_ACTUATED} revolute (1-DoF) joints, "
+                f"found {len(moving)} moving joints: {', '.join(moving)}"
             )
         for foot in FOOT_FRAMES:
             if not model.existFrame(foot):
@@ -319,7 +353,7 @@ class FiveLinkRobot(Multibody):
         pin.computeJointJacobians(model, self._data, q0)
         pin.updateFramePlacements(model, self._data)
         signs = {}
-        for j in range(2, model.njoints):
+        for j in urdf_joints:
             col = model.joints[j].idx_v
             J = pin.getJointJacobian(model, self._data, j, pin.LOCAL_WORLD_ALIGNED)
             ang = J[3:, col]  # world axis of the joint (zero for a prismatic joint)
@@ -333,7 +367,7 @@ class FiveLinkRobot(Multibody):
         for foot in FOOT_FRAMES:
             chain = []
             j = model.frames[model.getFrameId(foot)].parentJoint
-            while j > 1:
+            while j >= self.first_joint:
                 chain.append(j)
                 j = model.parents[j]
             if len(chain) != 2:
@@ -371,12 +405,12 @@ class FiveLinkRobot(Multibody):
     def link_table(self) -> list[dict]:
         """Per moving body: name, mass (kg), inertia about CoM and y (kg m^2), CoM offset (m)."""
         rows = []
-        for j in range(1, self.model.njoints):
+        for j in range(self.first_joint - 1, self.model.njoints):
             inertia = self.model.inertias[j]
             body = next(f.name for f in self.model.frames if f.parentJoint == j and f.type == pin.FrameType.BODY)
             rows.append({
                 "link": body,
-                "joint": "(planar root)" if j == 1 else self.model.names[j],
+                "joint": "(planar root)" if j < self.first_joint else self.model.names[j],
                 "mass": float(inertia.mass),
                 "inertia_y": float(inertia.inertia[1, 1]),
                 "com_offset": float(np.linalg.norm(inertia.lever)),

@@ -1,0 +1,154 @@
+"""The ``hzd-pin`` command line.
+
+Every subcommand is a thin layer over the library: parse arguments, call, print.  User
+errors (:class:`~hzd_pin.errors.HzdPinError`) become one line on stderr and exit code 2;
+an unexpected exception becomes one line naming it and exit code 3 (set
+``HZD_PIN_DEBUG=1`` to see the traceback).  Nothing here is imported by the library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from . import __version__
+from .errors import HzdPinError
+
+EXIT_USAGE = 2  # bad input: file, parameter, format
+EXIT_INTERNAL = 3  # a bug: please report
+
+
+# ----------------------------------------------------------------------- info
+def _cmd_info(args) -> int:
+    from .robot import FiveLinkRobot
+
+    robot = FiveLinkRobot(args.urdf)
+    height = robot.standing_height()
+    lengths = robot.segment_lengths()
+    summary = {
+        "urdf": str(robot.urdf_path),
+        "links": [dict(row, length=lengths.get(row["link"])) for row in robot.link_table()],
+        "total_mass": robot.total_mass,
+        "standing_height": height,
+        "joints": [
+            {"name": name, "axis_sign": robot.joint_signs[name],
+             "lower": float(robot.model.lowerPositionLimit[robot.model.joints[robot.model.getJointId(name)].idx_q]),
+             "upper": float(robot.model.upperPositionLimit[robot.model.joints[robot.model.getJointId(name)].idx_q])}
+            for name in robot.actuated_joint_names(1)
+        ],
+        "feet": [leg.foot for leg in robot.legs],
+        "nq": robot.nq,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"robot: {robot.name}  ({summary['urdf']})")
+    print(f"{'link':<10}{'joint':<15}{'mass kg':>9}{'I_yy kg m^2':>13}{'CoM m':>8}{'length m':>10}")
+    for row in summary["links"]:
+        length = "" if row["length"] is None else f"{row['length']:.3f}"
+        print(f"{row['link']:<10}{row['joint']:<15}{row['mass']:>9.3f}{row['inertia_y']:>13.5f}"
+              f"{row['com_offset']:>8.3f}{length:>10}")
+    print(f"total mass: {robot.total_mass:.2f} kg")
+    print(f"standing height: {height:.3f} m" if height is not None else "standing height: (no torso_top frame)")
+    print("actuated joints (revolute about y; paper order for stance leg 1):")
+    for joint in summary["joints"]:
+        print(f"  {joint['name']:<8} range [{joint['lower']:+.2f}, {joint['upper']:+.2f}] rad"
+              f"{'' if joint['axis_sign'] > 0 else '  (axis -y: sign flipped)'}")
+    print(f"feet: {', '.join(summary['feet'])}")
+    print("configuration: q = [x, z, pitch] of the torso frame (planar root PX-PZ-RY) + "
+          + ", ".join(robot.model.names[j] for j in range(robot.first_joint, robot.model.njoints)))
+    return 0
+
+
+# --------------------------------------------------------------------- ground
+def _cmd_ground_show(args) -> int:
+    from .ground import available_grounds, describe_ground, load_ground
+
+    if args.name is None:
+        print("packaged grounds: " + ", ".join(available_grounds()))
+        print("show one with: hzd-pin ground show NAME|FILE.toml")
+        return 0
+    ground = load_ground(args.name)
+    if args.json:
+        print(json.dumps(ground.to_dict(), indent=2))
+    else:
+        print(describe_ground(ground))
+    return 0
+
+
+def _cmd_ground_fit(args) -> int:
+    from .ground_fit import ground_fit_command
+
+    result, paths = ground_fit_command(source_name=args.source, output=args.output, plot_dir=args.plot)
+    print(f"fitted exponential normal law (eq. 2) to the {args.source} drop:")
+    print(f"  K_exp = {result.K:.6g}  eta = {result.eta:.6g} s/m  nu = {result.nu:.6g}")
+    print(f"  RMS velocity error {result.rms_velocity:.3e} m/s ({100 * result.rms_relative:.2f} % of peak), "
+          f"{result.nfev} evaluations")
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
+# ---------------------------------------------------------------------- parser
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="hzd-pin",
+        description="HZD running gaits for a planar five-link biped on compliant and rigid ground.",
+    )
+    parser.add_argument("--version", action="version", version=f"hzd-pin {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    info = sub.add_parser("info", help="summary of the robot model (links, masses, joints, feet)")
+    info.add_argument("--urdf", default=None, help="URDF of a five-link biped (default: the bundled prototype)")
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.set_defaults(func=_cmd_info)
+
+    ground = sub.add_parser("ground", help="ground contact laws: show, fit")
+    gsub = ground.add_subparsers(dest="ground_command", metavar="ACTION", parser_class=_Parser)
+    gsub.required = True
+    show = gsub.add_parser("show", help="list packaged grounds, or describe one")
+    show.add_argument("name", nargs="?", default=None, help="packaged ground name or a TOML file")
+    show.add_argument("--json", action="store_true", help="print the gait-file 'ground' object")
+    show.set_defaults(func=_cmd_ground_show)
+    fit = gsub.add_parser(
+        "fit", help="fit the exponential normal law (eq. 2) to a Silva drop (paper Sect. 3.1, Fig. 6)")
+    fit.add_argument("--source", default="peat_silva", help="ground with the Silva normal law to imitate")
+    fit.add_argument("-o", "--output", default=None,
+                     help="TOML file to write (default: the packaged default ground peat.toml)")
+    fit.add_argument("--plot", metavar="DIR", default=None, help="also write Figs. 1 and 6 (PNG, PDF) into DIR")
+    fit.set_defaults(func=_cmd_ground_fit)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except HzdPinError as exc:
+        print(f"hzd-pin: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("hzd-pin: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI never shows a traceback
+        if os.environ.get("HZD_PIN_DEBUG"):
+            raise
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        print(f"hzd-pin: internal error ({type(exc).__name__}: {message}); "
+              "rerun with HZD_PIN_DEBUG=1 for the traceback", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""The command line: summaries, --help everywhere, one-line errors and exit codes."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hzd_pin.cli import EXIT_USAGE, main
+
+
+def run(*argv):
+    """The real console entry point, as a user types it."""
+    return subprocess.run([sys.executable, "-m", "hzd_pin", *argv], capture_output=True, text=True, timeout=120)
+
+
+def test_info_prints_the_robot_summary():
+    out = run("info")
+    assert out.returncode == 0, out.stderr
+    for text in ("torso", "thigh1", "shank2", "total mass: 15.04 kg", "standing height: 0.830 m",
+                 "hip1", "knee2", "feet: foot1, foot2"):
+        assert text in out.stdout
+
+
+def test_info_json(capsys):
+    assert main(["info", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["total_mass"] == pytest.approx(15.04)
+    assert [row["link"] for row in summary["links"]] == ["torso", "thigh1", "shank1", "thigh2", "shank2"]
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["info", "--help"], ["ground", "--help"],
+                                  ["ground", "show", "--help"], ["ground", "fit", "--help"]])
+def test_every_command_has_help(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 0
+    assert "usage:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["info", "--urdf", "missing.urdf"], "URDF not found: missing.urdf"),
+        (["bogus"], "invalid choice: 'bogus'"),
+        (["ground", "show", "no_such_ground"], "no_such_ground"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(argv, message):
+    out = run(*argv)
+    assert out.returncode == EXIT_USAGE
+    assert message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_truncated_urdf_from_the_cli(tmp_path):
+    bad = tmp_path / "cut.urdf"
+    bad.write_text("<robot name='x'><link name='torso'>")
+    out = run("info", "--urdf", str(bad))
+    assert out.returncode == EXIT_USAGE
+    assert out.stderr.startswith("hzd-pin: error: malformed URDF cut.urdf")
+    assert len(out.stderr.strip().splitlines()) == 1
