@@ -6,7 +6,7 @@ parameter, gait file of another version, ...) is raised as a subclass of
 to do.  The CLI turns these into one line on stderr and a non-zero exit.
 """
 
-__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError"]
+__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError"]
 
 
 class HzdPinError(Exception):
@@ -23,3 +23,7 @@ class TopologyError(HzdPinError):
 
 class GroundModelError(HzdPinError, ValueError):
     """A ground/contact law definition is unknown, incomplete or out of range."""
+
+
+class GaitFormatError(HzdPinError):
+    """A gait file is not a valid ``hzd-pin.gait`` file of a supported version."""

@@ -395,11 +395,13 @@ class FiveLinkRobot(Multibody):
         st, sw = self._stance_legs(stance)
         return [st.hip, sw.hip, st.knee, sw.knee]
 
-    def _qb_index(self, stance: int) -> np.ndarray:
+    def qb_index(self, stance: int) -> np.ndarray:
+        """Indices in ``q`` (= in ``v``) of the paper's q_b for this stance leg, (4,)."""
         st, sw = self._stance_legs(stance)
         return np.array([st.iq_hip, sw.iq_hip, st.iq_knee, sw.iq_knee])
 
-    def _qb_sign(self, stance: int) -> np.ndarray:
+    def qb_sign(self, stance: int) -> np.ndarray:
+        """+-1 per q_b entry: paper angle = sign * Pinocchio joint angle, (4,)."""
         return np.array([self.joint_signs[n] for n in self.actuated_joint_names(stance)])
 
     def link_table(self) -> list[dict]:
@@ -505,7 +507,7 @@ class FiveLinkRobot(Multibody):
         signs), ``M a + h = B u + J^T F`` -- the paper's B_f = [0; I_4] in its own
         coordinates (eq. 3)."""
         B = np.zeros((self.nv, N_ACTUATED))
-        B[self._qb_index(stance), np.arange(N_ACTUATED)] = self._qb_sign(stance)
+        B[self.qb_index(stance), np.arange(N_ACTUATED)] = self.qb_sign(stance)
         return B
 
     # ----------------------------------------------- paper <-> Pinocchio coordinates
@@ -519,7 +521,7 @@ class FiveLinkRobot(Multibody):
         T = np.zeros((7, self.nv))
         T[:2] = self.com_jacobian(q)
         T[2, 2] = 1.0
-        T[3 + np.arange(N_ACTUATED), self._qb_index(stance)] = self._qb_sign(stance)
+        T[3 + np.arange(N_ACTUATED), self.qb_index(stance)] = self.qb_sign(stance)
         return T
 
     def to_paper(self, q, v=None, stance: int = 1):
@@ -532,7 +534,7 @@ class FiveLinkRobot(Multibody):
         qf = np.empty(7)
         qf[:2] = self.com(q)
         qf[2] = q[2]
-        qf[3:] = self._qb_sign(stance) * q[self._qb_index(stance)]
+        qf[3:] = self.qb_sign(stance) * q[self.qb_index(stance)]
         if v is None:
             return qf
         return qf, self.paper_jacobian(q, stance) @ np.asarray(v, float)
@@ -543,7 +545,7 @@ class FiveLinkRobot(Multibody):
         qf = np.asarray(qf, float)
         q = np.zeros(self.nq)
         q[2] = qf[2]
-        q[self._qb_index(stance)] = self._qb_sign(stance) * qf[3:]
+        q[self.qb_index(stance)] = self.qb_sign(stance) * qf[3:]
         # The CoM is affine in the root translation: r_CM(q) = [x, z] + c(pitch, joints).
         q[:2] = qf[:2] - self.com(q)
         if qf_dot is None:
@@ -551,7 +553,7 @@ class FiveLinkRobot(Multibody):
         qf_dot = np.asarray(qf_dot, float)
         v = np.zeros(self.nv)
         v[2] = qf_dot[2]
-        v[self._qb_index(stance)] = self._qb_sign(stance) * qf_dot[3:]
+        v[self.qb_index(stance)] = self.qb_sign(stance) * qf_dot[3:]
         v[:2] = qf_dot[:2] - self.com_jacobian(q) @ v
         return q, v
 
