@@ -32,7 +32,7 @@ import pinocchio as pin
 from .robot import FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
-__all__ = ["Posture", "PostureMap", "rotation", "OMEGA"]
+__all__ = ["Posture", "PostureMap", "PostureTable", "rotation", "OMEGA"]
 
 OMEGA = np.array([[0.0, 1.0], [-1.0, 0.0]])  # R(theta)^T dR/dtheta, planar generator
 _WORLD = pin.LOCAL_WORLD_ALIGNED
@@ -96,6 +96,10 @@ class PostureMap:
         q[2] = theta
         return q
 
+    def terms(self, s: float, rows) -> list:
+        """Selected fields as plain floats (see :data:`STANCE_TERMS` etc.)."""
+        return _flatten(self(s))[rows].tolist()
+
     def __call__(self, s: float) -> Posture:
         model, data = self._model, self._data
         p = np.power(s, self._k)  # [1, s, ..., s^M]
@@ -113,3 +117,93 @@ class PostureMap:
         row, drow = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
         # dq, ddq vanish on the root columns, so the products only see the joints
         return Posture(s, q, dq, ddq, *feet, row[2], drow[2], row @ dq, drow @ dq + row @ ddq)
+
+
+TABLE_DOMAIN = (-0.25, 1.25)  # phases of perturbed steps stay in here; beyond it the exact map is used
+TABLE_TOL = 1e-13  # relative size of the dropped Chebyshev coefficients (round-off level)
+TABLE_START_NODES = 24
+TABLE_MAX_NODES = 192
+TABLE_TAIL = 3  # trailing coefficients inspected for convergence
+TABLE_FLOOR = 1e-9  # absolute scale floor: fields that vanish identically (root rows of q)
+
+
+class PostureTable:
+    """A :class:`PostureMap` replaced by Chebyshev interpolants on a phase interval.
+
+    Every field of :class:`Posture` is an analytic function of ``s`` (the Bézier posture
+    composed with the multibody kinematics), so its Chebyshev interpolant converges
+    geometrically.  The table samples the exact map at Chebyshev points of ``domain``,
+    doubling the number of points until the trailing coefficients of every field fall
+    below ``tol`` times the field's scale, and then evaluates all fields with one
+    matrix-vector product -- several times faster than a Pinocchio pass, which is what the
+    integrators spend their time on.  Outside ``domain`` it falls back to the exact map.
+
+    Parameters
+    ----------
+    posture_map : PostureMap
+    domain : (float, float)
+        Phase interval to tabulate.
+    tol : float
+        Relative size of the neglected Chebyshev coefficients.
+    """
+
+    def __init__(self, posture_map: PostureMap, domain=TABLE_DOMAIN, tol: float = TABLE_TOL):
+        self.exact = posture_map
+        self.constraint = posture_map.constraint
+        self.domain = (float(domain[0]), float(domain[1]))
+        self._center = 0.5 * (self.domain[0] + self.domain[1])
+        self._half = 0.5 * (self.domain[1] - self.domain[0])
+        n = TABLE_START_NODES
+        while True:
+            coeffs, converged = self._fit(n, tol)
+            if converged or 2 * n > TABLE_MAX_NODES:
+                break
+            n *= 2
+        self.nodes = n
+        self.converged = converged
+        self._coeffs = coeffs  # (n_rows, n)
+        self._k = np.arange(n, dtype=float)
+
+    def _fit(self, n: int, tol: float):
+        angles = np.pi * (np.arange(n) + 0.5) / n  # Chebyshev points of the first kind
+        rows = np.array([_flatten(self.exact(self._center + self._half * np.cos(a))) for a in angles])
+        T = np.cos(np.outer(angles, np.arange(n)))  # T_k(u_j)
+        coeffs = (2.0 / n) * (rows.T @ T)
+        coeffs[:, 0] *= 0.5
+        scale = np.maximum(np.abs(coeffs).max(axis=1), TABLE_FLOOR)
+        tail = np.abs(coeffs[:, -TABLE_TAIL:]).max(axis=1)
+        return coeffs, bool(np.all(tail <= tol * scale))
+
+    def __call__(self, s: float) -> Posture:
+        u = (s - self._center) / self._half
+        if not -1.0 <= u <= 1.0:
+            return self.exact(s)
+        v = self._coeffs @ np.cos(self._k * np.arccos(u))
+        return _unflatten(s, v)
+
+    def terms(self, s: float, rows) -> list:
+        """Selected fields as plain floats: the integrators' fast path."""
+        u = (s - self._center) / self._half
+        if not -1.0 <= u <= 1.0:
+            return self.exact.terms(s, rows)
+        return (self._coeffs[rows] @ np.cos(self._k * np.arccos(u))).tolist()
+
+
+_VECTOR_FIELDS = [(name, 7 if name in ("q", "dq", "ddq") else 2) for name in Posture._fields[1:10]]
+_SCALAR_FIELDS = Posture._fields[10:]
+
+
+# rows of the flattened posture used by the vector fields' fast paths
+STANCE_TERMS = np.array([21, 22, 23, 24, 33, 35])  # rho_stance (2), drho_stance (2), inertia, beta
+SWING_TERMS = np.array([27, 28])  # rho_swing
+PITCH_TERMS = np.array([33, 35])  # inertia, beta
+
+
+def _flatten(P: Posture) -> np.ndarray:
+    return np.concatenate([np.asarray(getattr(P, name), float) for name, _ in _VECTOR_FIELDS]
+                          + [np.array([getattr(P, name) for name in _SCALAR_FIELDS], float)])
+
+
+def _unflatten(s: float, v: np.ndarray) -> Posture:
+    return Posture(s, v[0:7], v[7:14], v[14:21], v[21:23], v[23:25], v[25:27], v[27:29], v[29:31], v[31:33],
+                   v[33], v[34], v[35], v[36])

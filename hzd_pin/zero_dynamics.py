@@ -25,12 +25,13 @@ Units: m, rad, kg m/s, kg m^2/s; forces in N on the foot, world axes.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
 from .ground import CompliantGround, ExponentialNormal, HertzNormal, SilvaNormal
-from .posture import OMEGA, Posture, PostureMap, rotation
+from .posture import OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureMap, PostureTable, rotation
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
@@ -40,11 +41,11 @@ __all__ = ["CompliantStance", "Flight", "ContactState", "FullState", "TAKEOFF_GU
 class ContactState(NamedTuple):
     """Stance-foot quantities at one SSP state (world axes; x from the touchdown point)."""
 
-    posture: Posture
+    s: float  # phase
     theta_dot: float  # rad/s
-    d: np.ndarray  # (2,) r_foot - r_CM, m
-    d_dot: np.ndarray  # (2,) its rate, m/s
-    deformation: np.ndarray  # (4,) [dx, dz, dx_dot, dz_dot] of GAIT_FORMAT.md
+    d: tuple  # (2,) r_foot - r_CM, m
+    d_dot: tuple  # (2,) its rate, m/s
+    deformation: tuple  # (4,) [dx, dz, dx_dot, dz_dot] of GAIT_FORMAT.md
     force: np.ndarray  # (2,) [F_x, F_z], N
     dforce: np.ndarray  # (2, 4) d force / d deformation
 
@@ -78,12 +79,14 @@ class _Phase:
 
     dim = 6
 
-    def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, stance: int = 1):
+    def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, stance: int = 1, tabulate: bool = True):
         self.robot = robot
         self.constraint = constraint
         self.stance = stance
         self.mass = robot.mass
-        self.posture = PostureMap(robot, constraint, stance)
+        self.exact_posture = PostureMap(robot, constraint, stance)
+        # the integrators evaluate the Chebyshev table; the full-order lift uses the exact map
+        self.posture = PostureTable(self.exact_posture) if tabulate else self.exact_posture
         self._index = robot.qb_index(stance)
         self._sign = robot.qb_sign(stance)
         st, sw = robot.legs if stance == 1 else robot.legs[::-1]
@@ -148,44 +151,52 @@ class CompliantStance(_Phase):
         Which physical leg is the stance leg.
     """
 
-    def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, ground: CompliantGround, stance: int = 1):
-        super().__init__(robot, constraint, stance)
+    def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, ground: CompliantGround,
+                 stance: int = 1, tabulate: bool = True):
+        super().__init__(robot, constraint, stance, tabulate)
         if not isinstance(ground, CompliantGround):
             raise TypeError("CompliantStance needs a CompliantGround")
         self.ground = ground
         self._guard = TAKEOFF_GUARDS[type(ground.normal)]
+        self._last = (None, None)  # (z bytes, ContactState): the integrator's events re-ask for the same z
 
     # ------------------------------------------------------------------ state
-    def contact(self, z) -> ContactState:
-        x, zc, theta, px, pz, sigma = z
+    def contact(self, z, exact: bool = False) -> ContactState:
+        """Stance-foot kinematics and ground force at z (``exact``: no posture table).
+
+        Written in scalar arithmetic: this is the integrators' inner loop.
+        """
+        key = z.tobytes() if isinstance(z, np.ndarray) else None
+        if not exact and key is not None and key == self._last[0]:
+            return self._last[1]
+        x, zc, theta, px, pz, sigma = np.asarray(z, dtype=float).tolist()
         m, span = self.mass, self.constraint.span
-        P = self.posture(self.constraint.phase(x))
+        phase = (x - self.constraint.xi_start) / span
+        rx, rz, drx, drz, inertia, beta = (self.exact_posture if exact else self.posture).terms(phase, STANCE_TERMS)
         s_dot = px / (m * span)
-        theta_dot = self._theta_dot(P, sigma, s_dot)
-        R = rotation(theta)
-        d = R @ P.rho_stance
-        d_dot = R @ (OMEGA @ P.rho_stance * theta_dot + P.drho_stance * s_dot)
+        theta_dot = (sigma - beta * s_dot) / inertia
+        c, s = math.cos(theta), math.sin(theta)
+        d = (c * rx + s * rz, -s * rx + c * rz)  # R(theta) rho
+        e0, e1 = rz * theta_dot + drx * s_dot, -rx * theta_dot + drz * s_dot  # Omega rho thetadot + rho' sdot
+        d_dot = (c * e0 + s * e1, -s * e0 + c * e1)
         deformation = (x + d[0], -(zc + d[1]), px / m + d_dot[0], -(pz / m + d_dot[1]))
         force, dforce = self.ground.contact_force(*deformation)
-        return ContactState(P, theta_dot, d, d_dot, np.array(deformation), force, dforce)
+        out = ContactState(phase, theta_dot, d, d_dot, deformation, force, dforce)
+        if not exact and key is not None:
+            self._last = (key, out)
+        return out
 
     def __call__(self, t, z) -> np.ndarray:
         c = self.contact(z)
-        F = c.force
-        return np.array([
-            z[3] / self.mass,
-            z[4] / self.mass,
-            c.theta_dot,
-            F[0],
-            F[1] - self.mass * GRAVITY,
-            c.d[1] * F[0] - c.d[0] * F[1],
-        ])
+        fx, fz = c.force
+        m = self.mass
+        return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
 
     def _partials(self, z, c: ContactState):
         """d(thetadot)/dz (6,), dd/dz (2, 6), ddeformation/dz (4, 6)."""
         x, zc, theta, px, pz, sigma = z
         m, span = self.mass, self.constraint.span
-        P = c.posture
+        P = self.posture(c.s)
         s_dot = px / (m * span)
         R = rotation(theta)
         dth_dx, dth_dsdot, dth_dsigma = self._theta_dot_gradient(P, c.theta_dot, s_dot)
@@ -227,6 +238,9 @@ class CompliantStance(_Phase):
         return J
 
     # ----------------------------------------------------------------- guard
+    def com_height(self, z) -> float:
+        return float(z[1])
+
     def takeoff_guard(self, z) -> float:
         """Zero at take-off (eq. 8, F_1z = 0), positive in contact."""
         return self._guard(self.contact(z).deformation, self.ground.normal)
@@ -243,11 +257,12 @@ class CompliantStance(_Phase):
     # ------------------------------------------------------------ full order
     def full_state(self, z) -> FullState:
         """(q, v, a, tau, F) of the full model at z (stance touchdown point at x = 0)."""
-        c = self.contact(z)
+        c = self.contact(z, exact=True)
         m = self.mass
         xd, zd = z[3] / m, z[4] / m
-        q, v = self._lift(z[0], z[1], z[2], xd, zd, c.theta_dot, c.posture)
-        return self._full_order(q, v, c.posture, xd, c.force[0] / m, c.force)
+        P = self.exact_posture(c.s)
+        q, v = self._lift(z[0], z[1], z[2], xd, zd, c.theta_dot, P)
+        return self._full_order(q, v, P, xd, c.force[0] / m, c.force)
 
     @staticmethod
     def from_flight(z_flight, mass: float) -> np.ndarray:
@@ -265,9 +280,9 @@ class Flight(_Phase):
     """
 
     def __call__(self, t, z) -> np.ndarray:
-        x, zc, theta, xd, zd, sigma = z
-        P = self.posture(self.constraint.phase(x))
-        theta_dot = self._theta_dot(P, sigma, xd / self.constraint.span)
+        x, zc, theta, xd, zd, sigma = np.asarray(z, dtype=float).tolist()
+        inertia, beta = self.posture.terms(self.constraint.phase(x), PITCH_TERMS)
+        theta_dot = (sigma - beta * xd / self.constraint.span) / inertia
         return np.array([xd, zd, theta_dot, 0.0, -GRAVITY, 0.0])
 
     def jacobian(self, t, z) -> np.ndarray:
@@ -283,6 +298,9 @@ class Flight(_Phase):
         J[2, 0], J[2, 3], J[2, 5] = dth_dx, dth_dsdot / span, dth_dsigma
         return J
 
+    def com_height(self, z) -> float:
+        return float(z[1])
+
     def theta_dot(self, z) -> float:
         P = self.posture(self.constraint.phase(z[0]))
         return self._theta_dot(P, z[5], z[3] / self.constraint.span)
@@ -296,7 +314,9 @@ class Flight(_Phase):
 
     def landing_guard(self, z) -> float:
         """Height of the swing foot, m: zero at landing (eq. 9, z_2 = 0)."""
-        return float(self.foot_positions(z)[1][1])
+        x, zc, theta = np.asarray(z[:3], dtype=float).tolist()
+        rx, rz = self.posture.terms(self.constraint.phase(x), SWING_TERMS)
+        return zc - math.sin(theta) * rx + math.cos(theta) * rz
 
     def landing_guard_gradient(self, z) -> np.ndarray:
         """d(swing foot height)/dz, (6,)."""
@@ -319,7 +339,120 @@ class Flight(_Phase):
 
     def full_state(self, z) -> FullState:
         """(q, v, a, tau, F = 0) of the full model at z."""
-        P = self.posture(self.constraint.phase(z[0]))
+        P = self.exact_posture(self.constraint.phase(z[0]))
         theta_dot = self._theta_dot(P, z[5], z[3] / self.constraint.span)
         q, v = self._lift(z[0], z[1], z[2], z[3], z[4], theta_dot, P)
         return self._full_order(q, v, P, z[3], 0.0, None)
+
+
+class RigidStance(_Phase):
+    """Rigid-ground single-support zero dynamics, z = [xi, L] (one degree of underactuation).
+
+    The stance foot is pinned at the origin.  ``xi = x_CM - x_foot`` (m) and ``L`` the
+    angular momentum about the stance foot (kg m^2/s, about +y), so that ``Ldot = m g xi``
+    (gravity is the only external moment about the pinned foot) -- the rigid-ground HZD of
+    Westervelt et al. [53, Sect. 9] with the CoM position as the phase variable.
+
+    The configuration follows from the constraint and the CoM definition: with the posture
+    ``rho(s(xi)) = A (cos phi, sin phi)`` (foot relative to CoM at zero pitch), the foot at
+    the origin requires ``A cos(theta - phi) = -xi``; the branch with the CoM above the
+    foot is ``theta = phi + arccos(-xi / A)``, and then ``z_CM = sqrt(A^2 - xi^2)`` -- a
+    closed form, so no iterative solve can fail.  All velocities are proportional to
+    ``xidot``, and ``L = kappa(xi) xidot``.
+    """
+
+    dim = 2
+
+    def geometry(self, xi: float, exact: bool = False):
+        """``(theta, z_CM, dtheta/dxi, dz_CM/dxi, inertia, beta)`` of the posture at xi."""
+        span = self.constraint.span
+        rx, rz, drx, drz, inertia, beta = (self.exact_posture if exact else self.posture).terms(
+            (xi - self.constraint.xi_start) / span, STANCE_TERMS)
+        A2 = rx * rx + rz * rz
+        if xi * xi >= A2:
+            raise ValueError(f"xi = {xi:.4g} m is beyond the leg's reach {math.sqrt(A2):.4g} m")
+        A = math.sqrt(A2)
+        phi = math.atan2(rz, rx)
+        theta = phi + math.acos(-xi / A)
+        zc = math.sqrt(A2 - xi * xi)
+        dA = (rx * drx + rz * drz) / (A * span)
+        dphi = (rx * drz - rz * drx) / (A2 * span)
+        dtheta = dphi + (1.0 / A - xi * dA / A2) / math.sqrt(1.0 - xi * xi / A2)
+        dz = (A * dA - xi) / zc
+        return theta, zc, dtheta, dz, inertia, beta
+
+    def kappa(self, xi: float, exact: bool = False) -> float:
+        """``L = kappa(xi) xidot`` (kg m^2 / m ... i.e. kg m)."""
+        theta, zc, dtheta, dz, inertia, beta = self.geometry(xi, exact)
+        return inertia * dtheta + beta / self.constraint.span + self.mass * (zc - xi * dz)
+
+    def com_height(self, z) -> float:
+        """CoM height above the pinned foot, m (0 when the posture cannot reach xi)."""
+        xi = float(z[0])
+        rx, rz = self.posture.terms(self.constraint.phase(xi), STANCE_TERMS[:2])
+        return math.sqrt(max(rx * rx + rz * rz - xi * xi, 0.0))
+
+    def _dkappa(self, xi: float) -> float:
+        h = RIGID_FD_STEP
+        return (self.kappa(xi + h) - self.kappa(xi - h)) / (2 * h)
+
+    def __call__(self, t, z) -> np.ndarray:
+        xi, L = float(z[0]), float(z[1])
+        return np.array([L / self.kappa(xi), self.mass * GRAVITY * xi])
+
+    def jacobian(self, t, z) -> np.ndarray:
+        """df/dz, (2, 2); dkappa/dxi by central differences of the closed-form kappa."""
+        xi, L = float(z[0]), float(z[1])
+        k = self.kappa(xi)
+        return np.array([[-L * self._dkappa(xi) / k**2, 1.0 / k], [self.mass * GRAVITY, 0.0]])
+
+    def accelerations(self, z):
+        """``(xidot, xiddot, zdot, zddot)`` of the CoM on the manifold, m/s and m/s^2."""
+        xi, L = float(z[0]), float(z[1])
+        k, dk = self.kappa(xi), self._dkappa(xi)
+        xid = L / k
+        xidd = (self.mass * GRAVITY * xi - dk * xid * xid) / k
+        h = RIGID_FD_STEP
+        dz = self.geometry(xi)[3]
+        ddz = (self.geometry(xi + h)[3] - self.geometry(xi - h)[3]) / (2 * h)
+        return xid, xidd, dz * xid, ddz * xid * xid + dz * xidd
+
+    def contact_force(self, z) -> np.ndarray:
+        """Ground reaction on the pinned foot, ``F = m (r_CM'' + g e_z)``, (2,), N."""
+        _, xidd, _, zdd = self.accelerations(z)
+        return self.mass * np.array([xidd, zdd + GRAVITY])
+
+    def takeoff_guard(self, z) -> float:
+        """F_1z (N): zero at take-off (eq. 8), positive in contact."""
+        return float(self.contact_force(z)[1])
+
+    def takeoff_guard_gradient(self, z) -> np.ndarray:
+        """d F_z / dz, (2,), by central differences of the smooth guard."""
+        z = np.asarray(z, dtype=float)
+        out = np.zeros(2)
+        for i, h in enumerate((RIGID_FD_STEP, RIGID_FD_STEP * max(1.0, abs(z[1])))):
+            e = np.zeros(2)
+            e[i] = h
+            out[i] = (self.takeoff_guard(z + e) - self.takeoff_guard(z - e)) / (2 * h)
+        return out
+
+    def flight_state(self, z) -> np.ndarray:
+        """z_f = [x, z, theta, xdot, zdot, sigma_CM] of the state on the manifold (x from the foot)."""
+        xi, L = float(z[0]), float(z[1])
+        theta, zc, dtheta, dz, inertia, beta = self.geometry(xi)
+        xid = L / self.kappa(xi)
+        zd = dz * xid
+        sigma = L - self.mass * (zc * xid - xi * zd)
+        return np.array([xi, zc, theta, xid, zd, sigma])
+
+    def full_state(self, z) -> FullState:
+        """(q, v, a, tau, F) of the full model, stance foot pinned at the origin."""
+        xi = float(z[0])
+        theta, zc, dtheta, dz, inertia, beta = self.geometry(xi, exact=True)
+        xid, xidd, zd, zdd = self.accelerations(z)
+        P = self.exact_posture(self.constraint.phase(xi))
+        q, v = self._lift(xi, zc, theta, xid, zd, dtheta * xid, P)
+        return self._full_order(q, v, P, xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY]))
+
+
+RIGID_FD_STEP = 1e-6  # m; central differences of closed-form smooth functions of xi (error ~1e-12)

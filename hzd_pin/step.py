@@ -1,0 +1,340 @@
+"""One hybrid step of the running zero dynamics (eq. 14): SSP -> take-off -> flight -> landing.
+
+:func:`hybrid_step` integrates the single-support zero dynamics (compliant, 6-D, or rigid,
+2-D) from ``z_s+``
+until the take-off guard (eq. 8, F_1z = 0), maps to flight (continuous CoM state and
+sigma_CM), integrates the flight zero dynamics until the swing foot reaches the ground
+(eq. 9) and applies the landing map (eq. 9-10: relabelling, the origin moves to the new
+touchdown point).  With ``variational=True`` it also integrates the variational equations
+``Phi' = (df/dz) Phi`` of both phases and evaluates the saltation matrices of both
+transitions, so that the monodromy matrix of eq. (15) is one product away
+(:func:`monodromy`).
+
+Failures are results, never exceptions: :class:`StepResult` has ``success``, ``status``
+(one of :data:`STATUS`) and ``message``, like scipy's ``OdeResult``.
+
+Integrators come from a registry (``METHODS``); the defaults were chosen by
+``scripts/bench.py`` (fastest at equal accuracy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .floquet import saltation_matrix
+from .posture import rotation
+from .robot import FiveLinkRobot
+from .transitions import compliant_landing, compliant_takeoff, rigid_landing, rigid_takeoff
+from .virtual_constraints import VirtualConstraint
+from .zero_dynamics import CompliantStance, Flight, RigidStance
+
+__all__ = ["StepOptions", "StepResult", "HybridRunner", "hybrid_step", "sample_step", "STATUS", "METHODS", "GROUND_PHASES"]
+
+METHODS = ("Radau", "BDF", "LSODA", "DOP853", "RK45")  # scipy solve_ivp methods we allow
+STATUS = {
+    "ok": "step completed",
+    "no_takeoff": "the stance phase reached its time limit without take-off",
+    "no_landing": "the flight phase reached its time limit without landing",
+    "takeoff_at_touchdown": "the stance foot leaves the ground at touchdown (negative normal force or penetration rate)",
+    "excessive_penetration": "the stance foot sank deeper than StepOptions.max_penetration",
+    "fell": "the CoM dropped below StepOptions.min_com_height",
+    "phase_out_of_range": "the phase variable left StepOptions.phase_range (the posture would be extrapolated far)",
+    "integration_failure": "the integrator failed",
+}
+MIN_PHASE_DURATION = 1e-9  # s; an event earlier than this after a phase start is spurious
+TOUCHDOWN_GRID = 41  # samples of the phase range scanned for the touchdown posture
+SAMPLES_PER_PHASE = 200  # GAIT_FORMAT.md: >= 200 samples per phase
+
+# ground kind -> (stance zero dynamics, take-off map, landing map)
+GROUND_PHASES = {
+    "compliant": (CompliantStance, compliant_takeoff, compliant_landing),
+    "rigid": (RigidStance, rigid_takeoff, rigid_landing),
+}
+
+
+@dataclass(frozen=True)
+class StepOptions:
+    """Numerical settings of one step (defaults in one place)."""
+
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    ssp_method: str = "Radau"
+    flight_method: str = "DOP853"
+    t_max_ssp: float = 1.0  # s
+    t_max_flight: float = 1.0  # s
+    max_penetration: float = 0.05  # m, ~6 x the nominal delta_max: the contact model is meaningless beyond
+    min_com_height: float = 0.2  # m, CoM this low means the robot has collapsed
+    phase_range: tuple = (-0.5, 1.5)  # extrapolation of the Bezier posture beyond this is not trusted
+
+    def __post_init__(self):
+        for name in ("ssp_method", "flight_method"):
+            if getattr(self, name) not in METHODS:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: {', '.join(METHODS)}")
+        if not (0 < self.rtol < 1 and self.atol > 0):
+            raise ValueError("rtol must be in (0, 1) and atol > 0")
+
+
+@dataclass
+class StepResult:
+    """Outcome of :func:`hybrid_step` (attributes in the paper's names).
+
+    ``z_ssp_plus``/``z_ssp_minus`` (SSP start/end), ``z_flight_plus``/``z_flight_minus``
+    (flight start/end), ``z_next`` (the next step's ``z_s+`` after the landing map), the
+    phase durations, ``step_length`` (m, CoM advance = distance between successive
+    touchdown points), dense solutions ``sol_ssp``/``sol_flight`` (callables of the phase
+    time), and when variational: the fundamental matrices ``phi_ssp``/``phi_flight`` and
+    saltation matrices ``salt_takeoff``/``salt_landing``.
+    """
+
+    success: bool
+    status: str
+    message: str
+    z_ssp_plus: np.ndarray
+    z_ssp_minus: np.ndarray | None = None
+    z_flight_plus: np.ndarray | None = None
+    z_flight_minus: np.ndarray | None = None
+    z_next: np.ndarray | None = None
+    t_ssp: float = float("nan")
+    t_flight: float = float("nan")
+    step_length: float = float("nan")
+    sol_ssp: object = None
+    sol_flight: object = None
+    nfev: int = 0
+    njev: int = 0
+    phi_ssp: np.ndarray | None = None
+    phi_flight: np.ndarray | None = None
+    salt_takeoff: np.ndarray | None = None
+    salt_landing: np.ndarray | None = None
+
+    @property
+    def t_step(self) -> float:
+        return self.t_ssp + self.t_flight
+
+
+def _event(fun, direction: float, terminal: bool = True):
+    fun.direction = direction
+    fun.terminal = terminal
+    return fun
+
+
+class HybridRunner:
+    """The phases and transitions of one gait's hybrid zero dynamics.
+
+    Parameters
+    ----------
+    robot : FiveLinkRobot
+    alpha_ssp, alpha_flight : (4, 7) array_like
+        Bézier coefficients of the two phases (:mod:`hzd_pin.virtual_constraints`).
+    xi_ssp, xi_flight : (2,) array_like
+        Phase normalisation ``(xi_start, xi_end)`` of each phase, m.
+    ground : CompliantGround | RigidGround
+        Selects the stance zero dynamics (6-D compliant or 2-D rigid) and transitions.
+    options : StepOptions
+    """
+
+    def __init__(self, robot: FiveLinkRobot, alpha_ssp, alpha_flight, xi_ssp, xi_flight,
+                 ground, options: StepOptions = StepOptions()):
+        if ground.kind not in GROUND_PHASES:
+            raise ValueError(f"unknown ground kind {ground.kind!r}; valid: {', '.join(GROUND_PHASES)}")
+        self.robot = robot
+        self.options = options
+        self.ground = ground
+        self.kind = ground.kind
+        self.vc_ssp = VirtualConstraint(alpha_ssp, *xi_ssp)
+        self.vc_flight = VirtualConstraint(alpha_flight, *xi_flight)
+        stance_cls, self._takeoff, self._landing = GROUND_PHASES[ground.kind]
+        if ground.kind == "compliant":
+            self.ssp = stance_cls(robot, self.vc_ssp, ground, stance=1)
+        else:
+            self.ssp = stance_cls(robot, self.vc_ssp, stance=1)
+        self.flight = Flight(robot, self.vc_flight, stance=1)
+        self.mass = robot.mass
+
+    # ------------------------------------------------------------- transitions
+    def takeoff_map(self, z_s) -> np.ndarray:
+        """Delta_TO (eq. 8): z_f+ from z_s-."""
+        return self._takeoff(self.ssp, z_s)[0]
+
+    def landing_map(self, z_f):
+        """Delta_LD (eqs. 9-10, or the rigid impact): ``(z_s+, step_length)`` from z_f-."""
+        z_s, _, step_length = self._landing(self.flight, z_f)
+        return z_s, step_length
+
+    def saltation_takeoff(self, z_s_minus) -> np.ndarray:
+        """C_TO at the take-off state (Müller/Leine saltation matrix, [58, eq. 2])."""
+        z_f, D = self._takeoff(self.ssp, z_s_minus)
+        return saltation_matrix(D, self.ssp(0.0, z_s_minus), self.flight(0.0, z_f),
+                                self.ssp.takeoff_guard_gradient(z_s_minus))
+
+    def saltation_landing(self, z_f_minus) -> np.ndarray:
+        """C_LD at the landing state (includes the impact Jacobian on rigid ground)."""
+        z_s, D, _ = self._landing(self.flight, z_f_minus)
+        return saltation_matrix(D, self.flight(0.0, z_f_minus), self.ssp(0.0, z_s),
+                                self.flight.landing_guard_gradient(z_f_minus))
+
+    def touchdown_state(self, theta: float, xdot: float, zdot: float, theta_dot: float = 0.0) -> np.ndarray:
+        """Compliant z_s+ with the stance foot exactly at the touchdown point (x = 0, z = 0).
+
+        Solves ``x + d_x(x, theta) = 0`` for the CoM position relative to the foot (the
+        posture depends on x through the phase) by Brent's method, then ``z = -d_z``; the
+        momenta follow from the CoM velocity and the pitch rate.
+        """
+        from scipy.optimize import brentq
+
+        vc, m = self.vc_ssp, self.mass
+        R = rotation(theta)
+
+        def foot_x(x):
+            return x + (R @ self.ssp.posture(vc.phase(x)).rho_stance)[0]
+
+        # the root nearest to the nominal phase start (the Bezier posture may give others
+        # far out in extrapolation)
+        grid = vc.xi_start + vc.span * np.linspace(*self.options.phase_range, TOUCHDOWN_GRID)
+        values = np.array([foot_x(x) for x in grid])
+        brackets = np.flatnonzero(np.sign(values[:-1]) != np.sign(values[1:]))
+        if not len(brackets):
+            raise ValueError("no posture of the SSP constraint puts the stance foot under the CoM")
+        k = brackets[np.argmin(np.abs(grid[brackets] - vc.xi_start))]
+        x = brentq(foot_x, grid[k], grid[k + 1], xtol=1e-14)
+        P = self.ssp.posture(vc.phase(x))
+        zc = -(R @ P.rho_stance)[1]
+        sigma = P.inertia * theta_dot + P.beta * xdot / vc.span
+        return np.array([x, zc, theta, m * xdot, m * zdot, sigma])
+
+    # ------------------------------------------------------------------ phases
+    def _guards(self, phase, guard):
+        """Terminal events of a phase: its guard (first), then the failure checks."""
+        opts = self.options
+        lo, hi = opts.phase_range
+
+        def phase_margin(t, y):
+            s = phase.constraint.phase(y[0])
+            return (s - lo) * (hi - s)
+
+        events = [_event(lambda t, y: guard(y[:phase.dim]), -1.0),
+                  _event(lambda t, y: phase.com_height(y[:phase.dim]) - opts.min_com_height, -1.0),
+                  _event(phase_margin, -1.0)]
+        names = ["guard", "fell", "phase_out_of_range"]
+        if isinstance(phase, CompliantStance):
+            events.append(_event(lambda t, y: opts.max_penetration - phase.contact(y[:6]).deformation[1], -1.0))
+            names.append("excessive_penetration")
+        return events, names
+
+    def integrate_phase(self, phase, z0, t_max: float, method: str, variational: bool, events=None):
+        """solve_ivp of one phase's zero dynamics (optionally with Phi), dense output."""
+        opts = self.options
+        n = phase.dim
+        if variational:
+            def rhs(t, y):
+                J = phase.jacobian(t, y[:n])
+                return np.concatenate([phase(t, y[:n]), (J @ y[n:].reshape(n, n)).ravel()])
+
+            def jac(t, y):
+                J = phase.jacobian(t, y[:n])
+                out = np.zeros((n + n * n, n + n * n))
+                out[:n, :n] = J
+                out[n:, n:] = np.kron(J, np.eye(n))  # d(J Phi)/dPhi, row-major Phi; d/dz of J Phi neglected
+                return out
+
+            y0 = np.concatenate([z0, np.eye(n).ravel()])
+        else:
+            rhs, jac, y0 = phase, phase.jacobian, np.asarray(z0, float)
+        kwargs = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
+        return solve_ivp(rhs, (0.0, t_max), y0, method=method, rtol=opts.rtol, atol=opts.atol,
+                         dense_output=True, events=events, **kwargs)
+
+    def step(self, z_ssp_plus, variational: bool = False) -> StepResult:
+        """One hybrid step from z_s+ (see the module docstring)."""
+        opts = self.options
+        z0 = np.asarray(z_ssp_plus, dtype=float)
+        res = StepResult(False, "", "", z_ssp_plus=z0)
+        # --- single support, until take-off
+        if self.ssp.takeoff_guard(z0) < 0.0:  # e.g. a rigid-ground normal force that would pull
+            self._fail(res, "takeoff_at_touchdown")
+            return res
+        events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
+        sol = self._run(res, self.ssp, z0, opts.t_max_ssp, opts.ssp_method, variational, events, names, "no_takeoff")
+        if sol is None:
+            return res
+        y_end = sol.y_events[0][0]
+        res.t_ssp, res.sol_ssp = float(sol.t_events[0][0]), sol.sol
+        if res.t_ssp < MIN_PHASE_DURATION:
+            self._fail(res, "takeoff_at_touchdown")
+            return res
+        n = self.ssp.dim
+        res.z_ssp_minus = y_end[:n]
+        res.z_flight_plus = self.takeoff_map(res.z_ssp_minus)
+        if variational:
+            res.phi_ssp = y_end[n:].reshape(n, n)
+            res.salt_takeoff = self.saltation_takeoff(res.z_ssp_minus)
+        # --- flight, until landing
+        events, names = self._guards(self.flight, self.flight.landing_guard)
+        sol = self._run(res, self.flight, res.z_flight_plus, opts.t_max_flight, opts.flight_method,
+                        variational, events, names, "no_landing")
+        if sol is None:
+            return res
+        y_end = sol.y_events[0][0]
+        res.t_flight, res.sol_flight = float(sol.t_events[0][0]), sol.sol
+        res.z_flight_minus = y_end[:6]
+        res.z_next, res.step_length = self.landing_map(res.z_flight_minus)
+        if variational:
+            res.phi_flight = y_end[6:].reshape(6, 6)
+            res.salt_landing = self.saltation_landing(res.z_flight_minus)
+        res.success, res.status, res.message = True, "ok", STATUS["ok"]
+        return res
+
+    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status):
+        try:
+            sol = self.integrate_phase(phase, z0, t_max, method, variational, events)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {exc}")
+        res.nfev += sol.nfev
+        res.njev += sol.njev
+        if sol.status == -1:
+            return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {sol.message}")
+        for name, t_ev in zip(names, sol.t_events):
+            if name != "guard" and len(t_ev):
+                return self._fail(res, name)
+        if not len(sol.t_events[0]):
+            return self._fail(res, timeout_status)
+        return sol
+
+    @staticmethod
+    def _fail(res, status, message=None):
+        res.success, res.status, res.message = False, status, message or STATUS[status]
+        return None
+
+
+def sample_step(runner: HybridRunner, step: StepResult, n_per_phase: int = SAMPLES_PER_PHASE) -> dict:
+    """The full-order trajectory of a step, sampled from the integrators' dense output.
+
+    Returns a dict of arrays in the gait-file layout (GAIT_FORMAT.md ``trajectory``):
+    ``t`` (N,), ``phase`` (N,) of "ssp"/"flight", ``q``, ``v``, ``a`` (N, 7), ``tau`` (N, 4)
+    (paper q_b order of this step's stance leg 1), ``force`` (N, 2).  Each phase has
+    ``n_per_phase`` samples including both ends; the boundary time appears twice.
+    """
+    if not step.success:
+        raise ValueError(f"cannot sample a failed step: {step.message}")
+    out = {k: [] for k in ("t", "phase", "q", "v", "a", "tau", "force")}
+    n_ssp = runner.ssp.dim
+    for name, phase, sol, t0, duration, dim in (
+        ("ssp", runner.ssp, step.sol_ssp, 0.0, step.t_ssp, n_ssp),
+        ("flight", runner.flight, step.sol_flight, step.t_ssp, step.t_flight, 6),
+    ):
+        for t in np.linspace(0.0, duration, n_per_phase):
+            fs = phase.full_state(sol(t)[:dim])
+            out["t"].append(t0 + t)
+            out["phase"].append(name)
+            for key, value in zip(("q", "v", "a", "tau", "force"), fs):
+                out[key].append(value)
+    return {k: (np.array(v) if k != "phase" else v) for k, v in out.items()}
+
+
+def hybrid_step(robot, alpha_ssp, alpha_flight, xi_ssp, xi_flight, ground, z_ssp_plus,
+                options: StepOptions = StepOptions(), variational: bool = False) -> StepResult:
+    """One-call convenience: build a :class:`HybridRunner` and take one step."""
+    return HybridRunner(robot, alpha_ssp, alpha_flight, xi_ssp, xi_flight, ground, options).step(
+        z_ssp_plus, variational)

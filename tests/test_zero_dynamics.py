@@ -1,0 +1,239 @@
+"""Virtual constraints, posture, phase vector fields and transitions against Pinocchio and FD."""
+
+import numpy as np
+import pytest
+
+from fd import assert_jacobian, numerical_jacobian
+from hzd_pin import bezier
+from hzd_pin.ground import load_ground
+from hzd_pin.initial_guess import heuristic_gait
+from hzd_pin.posture import PostureMap, PostureTable, _flatten, rotation
+from hzd_pin.robot import GRAVITY, FiveLinkRobot
+from hzd_pin.step import HybridRunner, StepOptions
+from hzd_pin.transitions import (compliant_landing, compliant_takeoff, inelastic_impact, relabel, rigid_landing,
+                                 rigid_takeoff)
+from hzd_pin.virtual_constraints import VirtualConstraint
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return FiveLinkRobot()
+
+
+@pytest.fixture(scope="module")
+def guess():
+    return heuristic_gait(2.0)
+
+
+def runner_for(robot, guess, ground_name, **options):
+    return HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight,
+                        load_ground(ground_name), StepOptions(**options))
+
+
+def in_contact_state(runner, penetration=0.004, xdot=2.0, zdot=-0.3, x=-0.05, theta=0.08, theta_dot=0.4):
+    """A compliant SSP state with the stance foot in the ground."""
+    m = runner.mass
+    z = np.array([x, 0.0, theta, m * xdot, m * zdot, 0.0])
+    P = runner.ssp.posture(runner.vc_ssp.phase(x))
+    z[5] = P.inertia * theta_dot + P.beta * xdot / runner.vc_ssp.span
+    z[1] = -(rotation(theta) @ P.rho_stance)[1] - penetration
+    return z
+
+
+# ------------------------------------------------------------------ Bézier
+def test_bezier_boundary_semantics():
+    alpha = np.random.default_rng(0).normal(size=(4, 7))
+    vc = VirtualConstraint(alpha, -0.1, 0.2)
+    q0, dq0, _ = vc.reference_s(0.0)
+    q1, dq1, _ = vc.reference_s(1.0)
+    np.testing.assert_allclose(q0, alpha[:, 0], atol=1e-14)
+    np.testing.assert_allclose(q1, alpha[:, 6], atol=1e-13)
+    np.testing.assert_allclose(dq0, 6 * (alpha[:, 1] - alpha[:, 0]), atol=1e-13)
+    np.testing.assert_allclose(dq1, 6 * (alpha[:, 6] - alpha[:, 5]), atol=1e-12)
+    assert vc.phase(-0.1) == 0.0 and vc.phase(0.2) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("s", [-0.3, 0.0, 0.37, 1.0, 1.2])
+def test_bezier_derivatives_match_finite_differences(s):
+    alpha = np.random.default_rng(1).normal(size=(4, 7))
+    vc = VirtualConstraint(alpha, -0.1, 0.2)
+    x = vc.xi_start + s * vc.span
+    assert_jacobian(lambda y: vc.reference(y[0])[0], [x], vc.reference(x)[1])
+    assert_jacobian(lambda y: vc.reference(y[0])[1], [x], vc.reference(x)[2])
+    assert_jacobian(lambda a: VirtualConstraint(a.reshape(4, 7), -0.1, 0.2).reference(x)[0], alpha.ravel(),
+                    vc.reference_alpha_jacobian(x))
+    # the fast power-basis path equals the Bernstein definition
+    np.testing.assert_allclose(vc.reference_s(s)[0], bezier.evaluate(alpha, s)[0], atol=1e-12)
+
+
+def test_bad_virtual_constraint():
+    with pytest.raises(ValueError, match="alpha must be 4 x"):
+        VirtualConstraint(np.zeros((3, 7)), 0.0, 1.0)
+    with pytest.raises(ValueError, match="phase span"):
+        VirtualConstraint(np.zeros((4, 7)), 0.1, 0.1)
+
+
+# ----------------------------------------------------------------- posture
+@pytest.mark.parametrize("stance", [1, 2])
+def test_posture_against_pinocchio(robot, guess, stance):
+    pm = PostureMap(robot, VirtualConstraint(guess.alpha_ssp, *guess.xi_ssp), stance)
+    P = pm(0.3)
+    for value, deriv in [("rho_stance", "drho_stance"), ("drho_stance", "ddrho_stance"), ("rho_swing", "drho_swing"),
+                         ("drho_swing", "ddrho_swing"), ("inertia", "dinertia"), ("beta", "dbeta")]:
+        assert_jacobian(lambda s: np.atleast_1d(getattr(pm(s[0]), value)), [0.3], getattr(P, deriv))
+    theta, s_dot, theta_dot = 0.2, 1.7, -0.8
+    q = pm.configuration(0.3, theta)
+    st, sw = ("foot1", "foot2") if stance == 1 else ("foot2", "foot1")
+    np.testing.assert_allclose(robot.foot_position(q, st) - robot.com(q), rotation(theta) @ P.rho_stance, atol=1e-14)
+    np.testing.assert_allclose(robot.foot_position(q, sw) - robot.com(q), rotation(theta) @ P.rho_swing, atol=1e-14)
+    v = P.dq * s_dot
+    v[2] = theta_dot
+    assert robot.centroidal_momentum(q, v)[2] == pytest.approx(P.inertia * theta_dot + P.beta * s_dot, abs=1e-13)
+
+
+def test_posture_table_is_exact_to_round_off(robot, guess):
+    for alpha, xi in [(guess.alpha_ssp, guess.xi_ssp), (guess.alpha_flight, guess.xi_flight)]:
+        exact = PostureMap(robot, VirtualConstraint(alpha, *xi))
+        table = PostureTable(exact)
+        assert table.converged
+        for s in np.linspace(*table.domain, 97):
+            e, t = _flatten(exact(s)), _flatten(table(s))
+            np.testing.assert_allclose(t, e, rtol=0, atol=1e-11 * max(1.0, np.abs(e).max()))
+        np.testing.assert_array_equal(_flatten(table(2.0)), _flatten(exact(2.0)))  # outside: the exact map
+
+
+# ------------------------------------------------------ compliant single support
+@pytest.mark.parametrize("ground", ["peat", "peat_silva"])
+def test_compliant_stance_is_the_full_order_dynamics(robot, guess, ground):
+    """z_s matches Pinocchio's coordinates and momenta; f matches Newton-Euler of the full model."""
+    run = runner_for(robot, guess, ground)
+    z = in_contact_state(run)
+    f = run.ssp(0.0, z)
+    fs = run.ssp.full_state(z)
+    qf, qf_dot = robot.to_paper(fs.q, fs.v)
+    np.testing.assert_allclose(qf[:3], z[:3], atol=1e-14)
+    np.testing.assert_allclose(robot.paper_momenta(fs.q, fs.v)[:3], z[3:], atol=1e-11)
+    assert qf_dot[2] == pytest.approx(f[2], abs=1e-12)
+    np.testing.assert_allclose(qf[3:], run.vc_ssp.reference(z[0])[0], atol=1e-14)  # on the manifold: y = 0
+    # the ground force is the law at the foot's deformation (GAIT_FORMAT.md conventions)
+    foot, foot_v = robot.foot_position(fs.q, "foot1"), robot.foot_velocity(fs.q, fs.v, "foot1")
+    law = load_ground(ground)
+    np.testing.assert_allclose(fs.force, law.force(foot[0], -foot[1], foot_v[0], -foot_v[1]), rtol=1e-12)
+    # equations of motion and the CoM / centroidal rates
+    M, h = robot.mass_matrix(fs.q), robot.nonlinear_effects(fs.q, fs.v)
+    J = robot.foot_jacobian(fs.q, "foot1")
+    np.testing.assert_allclose(M @ fs.a + h, robot.actuation_matrix(1) @ fs.tau + J.T @ fs.force, atol=1e-9)
+    com_acc = robot.com_jacobian(fs.q) @ fs.a + (robot.com_jacobian(fs.q + 1e-7 * fs.v)
+                                                 - robot.com_jacobian(fs.q - 1e-7 * fs.v)) @ fs.v / 2e-7
+    np.testing.assert_allclose(robot.mass * com_acc, f[3:5], rtol=1e-6)
+    d = foot - robot.com(fs.q)
+    assert f[5] == pytest.approx(d[1] * fs.force[0] - d[0] * fs.force[1], rel=1e-12)
+
+
+@pytest.mark.parametrize("ground", ["peat", "peat_silva"])
+def test_compliant_stance_jacobians(robot, guess, ground):
+    run = runner_for(robot, guess, ground)
+    z = in_contact_state(run)
+    scale = np.abs(numerical_jacobian(lambda y: run.ssp(0.0, y), z)).max()
+    assert_jacobian(lambda y: run.ssp(0.0, y), z, run.ssp.jacobian(0.0, z), rtol=1e-7)
+    assert scale > 1e4  # the contact stiffness really is in there
+    assert_jacobian(lambda y: np.array([run.ssp.takeoff_guard(y)]), z, run.ssp.takeoff_guard_gradient(z), rtol=1e-7)
+
+
+def test_out_of_contact_stance_has_no_ground_force(robot, guess):
+    run = runner_for(robot, guess, "peat")
+    z = in_contact_state(run, penetration=-0.01)
+    f = run.ssp(0.0, z)
+    assert f[3] == 0.0 and f[4] == pytest.approx(-robot.mass * GRAVITY) and f[5] == 0.0
+
+
+# ------------------------------------------------------------------- flight
+def test_flight_is_the_full_order_dynamics(robot, guess):
+    run = runner_for(robot, guess, "peat")
+    z = np.array([0.2, 0.62, 0.05, 2.0, 0.4, 0.3])
+    f = run.flight(0.0, z)
+    fs = run.flight.full_state(z)
+    M, h = robot.mass_matrix(fs.q), robot.nonlinear_effects(fs.q, fs.v)
+    np.testing.assert_allclose(M @ fs.a + h, robot.actuation_matrix(1) @ fs.tau, atol=1e-10)
+    np.testing.assert_allclose(robot.centroidal_momentum(fs.q, fs.v), [robot.mass * 2.0, robot.mass * 0.4, 0.3],
+                               atol=1e-12)
+    assert robot.to_paper(fs.q, fs.v)[1][2] == pytest.approx(f[2], abs=1e-12)
+    assert robot.foot_position(fs.q, "foot2")[1] == pytest.approx(run.flight.landing_guard(z), abs=1e-12)
+    assert_jacobian(lambda y: run.flight(0.0, y), z, run.flight.jacobian(0.0, z))
+    assert_jacobian(lambda y: np.array([run.flight.landing_guard(y)]), z, run.flight.landing_guard_gradient(z))
+
+
+# --------------------------------------------------------------- rigid stance
+@pytest.mark.parametrize("xi", [-0.08, 0.0, 0.1])
+def test_rigid_stance_pins_the_foot_and_conserves_nothing_else(robot, guess, xi):
+    run = runner_for(robot, guess, "rigid")
+    z = np.array([xi, run.ssp.kappa(xi) * 1.8])
+    fs = run.ssp.full_state(z)
+    np.testing.assert_allclose(robot.foot_position(fs.q, "foot1"), 0.0, atol=1e-14)
+    np.testing.assert_allclose(robot.foot_velocity(fs.q, fs.v, "foot1"), 0.0, atol=1e-13)
+    J = robot.foot_jacobian(fs.q, "foot1")
+    np.testing.assert_allclose(J @ fs.a + robot.foot_drift(fs.q, fs.v, "foot1"), 0.0, atol=1e-6)
+    M, h = robot.mass_matrix(fs.q), robot.nonlinear_effects(fs.q, fs.v)
+    np.testing.assert_allclose(M @ fs.a + h, robot.actuation_matrix(1) @ fs.tau + J.T @ fs.force, atol=1e-9)
+    # L is the angular momentum about the pinned foot, and Ldot = m g xi
+    r, vcm = robot.com(fs.q), robot.com_velocity(fs.q, fs.v)
+    L = robot.centroidal_momentum(fs.q, fs.v)[2] + robot.mass * (r[1] * vcm[0] - r[0] * vcm[1])
+    assert L == pytest.approx(z[1], rel=1e-12)
+    assert run.ssp(0.0, z)[1] == pytest.approx(robot.mass * GRAVITY * xi)
+    assert_jacobian(lambda y: run.ssp(0.0, y), z, run.ssp.jacobian(0.0, z), rtol=1e-6)
+    # flight coordinates of the same state
+    np.testing.assert_allclose(run.ssp.flight_state(z)[:3], robot.to_paper(fs.q)[:3], atol=1e-13)
+
+
+# --------------------------------------------------------------- transitions
+def test_transition_jacobians_match_finite_differences(robot, guess):
+    comp, rig = runner_for(robot, guess, "peat"), runner_for(robot, guess, "rigid")
+    z_f = np.array([0.3, 0.55, -0.05, 2.1, -0.6, 0.2])
+    z_s = in_contact_state(comp)
+    assert_jacobian(lambda y: compliant_takeoff(comp.ssp, y)[0], z_s, compliant_takeoff(comp.ssp, z_s)[1])
+    assert_jacobian(lambda y: compliant_landing(comp.flight, y)[0], z_f, compliant_landing(comp.flight, z_f)[1])
+    assert_jacobian(lambda y: rigid_landing(rig.flight, y)[0], z_f, rigid_landing(rig.flight, z_f)[1])
+    z_r = np.array([0.05, 20.0])
+    assert_jacobian(lambda y: rig.ssp.flight_state(y), z_r, rigid_takeoff(rig.ssp, z_r)[1], rtol=1e-6)
+
+
+def test_landing_map_moves_the_origin_to_the_new_foot(robot, guess):
+    run = runner_for(robot, guess, "peat")
+    z_f = np.array([0.3, 0.55, -0.05, 2.1, -0.6, 0.2])
+    z_s, step_length = run.landing_map(z_f)
+    stance_foot, swing_foot = run.flight.foot_positions(z_f)
+    assert step_length == pytest.approx(swing_foot[0])
+    assert z_s[0] == pytest.approx(z_f[0] - swing_foot[0])
+    np.testing.assert_allclose(z_s[1:3], z_f[1:3])
+    np.testing.assert_allclose(z_s[3:5], robot.mass * z_f[3:5])
+    assert z_s[5] == z_f[5]  # sigma_CM is continuous through a compliant landing
+
+
+def test_inelastic_impact_agrees_with_the_reduced_rigid_landing(robot, guess):
+    comp = runner_for(robot, guess, "peat")
+    z_f = comp.step(comp.touchdown_state(guess.theta, guess.xdot, guess.zdot)).z_flight_minus  # a real landing
+    run = runner_for(robot, guess, "rigid")
+    fs = run.flight.full_state(z_f)
+    assert robot.foot_position(fs.q, "foot2")[1] == pytest.approx(0.0, abs=1e-9)
+    assert robot.foot_velocity(fs.q, fs.v, "foot2")[1] < 0.0
+    v_plus, impulse = inelastic_impact(robot, fs.q, fs.v, "foot2")
+    np.testing.assert_allclose(robot.foot_velocity(fs.q, v_plus, "foot2"), 0.0, atol=1e-13)
+    M, J = robot.mass_matrix(fs.q), robot.foot_jacobian(fs.q, "foot2")
+    np.testing.assert_allclose(M @ (v_plus - fs.v), J.T @ impulse, atol=1e-12)  # impulse at the foot only
+    assert robot.kinetic_energy(fs.q, v_plus) < robot.kinetic_energy(fs.q, fs.v)  # plastic: loses energy
+    z_s, _ = run.landing_map(z_f)
+    d = robot.com(fs.q) - robot.foot_position(fs.q, "foot2")
+    vcm = robot.com_velocity(fs.q, v_plus)
+    L_plus = robot.centroidal_momentum(fs.q, v_plus)[2] + robot.mass * (d[1] * vcm[0] - d[0] * vcm[1])
+    assert z_s[0] == pytest.approx(d[0], abs=1e-14)
+    assert z_s[1] == pytest.approx(L_plus, rel=1e-12)
+
+
+def test_relabel_is_an_involution(robot):
+    rng = np.random.default_rng(3)
+    q, v = rng.normal(size=7), rng.normal(size=7)
+    q2, v2 = relabel(robot, q, v)
+    np.testing.assert_allclose(robot.to_paper(q2, v2, stance=2)[0], robot.to_paper(q, v, stance=1)[0])
+    q3, v3 = relabel(robot, q2, v2)
+    np.testing.assert_array_equal(q3, q)
+    np.testing.assert_array_equal(v3, v)
