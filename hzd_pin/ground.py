@@ -136,6 +136,10 @@ HERTZ_NU = 1.5  # Hertz exponent of a point (sphere) pressed into a flat elastic
 PACKAGED_GROUNDS_DIR = Path(__file__).parent / "grounds"  # the packaged *.toml ground files
 
 
+SURFACE_LIMIT_DZ = 1e-300  # m; "dz -> 0+": inside the contact branch, negligible in every term
+EXP_ARGUMENT_LIMIT = 700.0  # exp(700) ~ 1e304: the scalar path saturates instead of raising OverflowError
+
+
 def nominal_delta_max(mass, K_z, peak_force_bw=PEAK_FORCE_BW, g=GRAVITY):
     """Nominal maximum penetration ``delta_z,max`` of eqs. (1a)-(1b).
 
@@ -354,7 +358,7 @@ class ExponentialNormal(_Law):
         """Fast scalar path: ``(Fz, dFz/d dz, dFz/d dz_dot)``, same values as above."""
         if not dz > 0.0:
             return 0.0, 0.0, 0.0
-        f = self.K * math.exp(self.eta * dz_dot) * dz**self.nu
+        f = self.K * math.exp(min(self.eta * dz_dot, EXP_ARGUMENT_LIMIT)) * dz**self.nu
         return f, self.nu * f / dz, self.eta * f
 
 
@@ -590,6 +594,15 @@ class CompliantGround:
         fz, fz_dz, fz_dzd = self.normal.scalar(dz, dz_dot)
         return (np.array([fx, fz]),
                 np.array([[fx_dx, fx_dz, fx_dxd, 0.0], [0.0, fz_dz, 0.0, fz_dzd]]))
+
+    def surface_force(self, dx: float, dx_dot: float) -> np.ndarray:
+        """The in-contact limit ``lim_{dz -> 0+}`` of the force, (2,), N.
+
+        Every normal law vanishes at the surface, but Silva's tangential spring does not:
+        ``Fx -> -K dx``.  This is the vector field's left limit at take-off, where
+        :meth:`force` (which is 0 for ``dz <= 0``) jumps; saltation matrices need it.
+        """
+        return np.array([float(self.tangential(dx, SURFACE_LIMIT_DZ, dx_dot)), 0.0])
 
     def to_dict(self) -> dict:
         """The gait-file ``ground`` object (``GAIT_FORMAT.md``), exactly."""

@@ -44,7 +44,8 @@ STATUS = {
     "phase_out_of_range": "the phase variable left StepOptions.phase_range (the posture would be extrapolated far)",
     "integration_failure": "the integrator failed",
 }
-MIN_PHASE_DURATION = 1e-9  # s; an event earlier than this after a phase start is spurious
+MIN_PHASE_DURATION = 1e-6  # s; a phase shorter than this is a failed touchdown, not a step
+GUARD_MASK = 1e-7  # s; guards are not armed before this time into a phase (round-off at the start)
 TOUCHDOWN_GRID = 41  # samples of the phase range scanned for the touchdown posture
 SAMPLES_PER_PHASE = 200  # GAIT_FORMAT.md: >= 200 samples per phase
 
@@ -166,7 +167,8 @@ class HybridRunner:
     def saltation_takeoff(self, z_s_minus) -> np.ndarray:
         """C_TO at the take-off state (Müller/Leine saltation matrix, [58, eq. 2])."""
         z_f, D = self._takeoff(self.ssp, z_s_minus)
-        return saltation_matrix(D, self.ssp(0.0, z_s_minus), self.flight(0.0, z_f),
+        f_minus = self.ssp.left_limit(z_s_minus) if hasattr(self.ssp, "left_limit") else self.ssp(0.0, z_s_minus)
+        return saltation_matrix(D, f_minus, self.flight(0.0, z_f),
                                 self.ssp.takeoff_guard_gradient(z_s_minus))
 
     def saltation_landing(self, z_f_minus) -> np.ndarray:
@@ -214,7 +216,13 @@ class HybridRunner:
             s = phase.constraint.phase(y[0])
             return (s - lo) * (hi - s)
 
-        events = [_event(lambda t, y: guard(y[:phase.dim]), -1.0),
+        def masked_guard(t, y):
+            # A phase starts on (compliant SSP) or next to its guard surface; round-off in the
+            # first instants must not fake a crossing: the guard is masked for GUARD_MASK s.
+            g = guard(y[:phase.dim])
+            return g if t > GUARD_MASK else abs(g) + GUARD_MASK
+
+        events = [_event(masked_guard, -1.0),
                   _event(lambda t, y: phase.com_height(y[:phase.dim]) - opts.min_com_height, -1.0),
                   _event(phase_margin, -1.0)]
         names = ["guard", "fell", "phase_out_of_range"]
@@ -228,9 +236,11 @@ class HybridRunner:
         opts = self.options
         n = phase.dim
         if variational:
+            linearization = getattr(phase, "linearization", None) or (lambda z: (phase(0.0, z), phase.jacobian(0.0, z)))
+
             def rhs(t, y):
-                J = phase.jacobian(t, y[:n])
-                return np.concatenate([phase(t, y[:n]), (J @ y[n:].reshape(n, n)).ravel()])
+                f, J = linearization(y[:n])
+                return np.concatenate([f, (J @ y[n:].reshape(n, n)).ravel()])
 
             def jac(t, y):
                 J = phase.jacobian(t, y[:n])
@@ -252,7 +262,7 @@ class HybridRunner:
         z0 = np.asarray(z_ssp_plus, dtype=float)
         res = StepResult(False, "", "", z_ssp_plus=z0)
         # --- single support, until take-off
-        if self.ssp.takeoff_guard(z0) < 0.0:  # e.g. a rigid-ground normal force that would pull
+        if self.ssp.takeoff_guard(z0) < 0.0 or self._leaving_at_touchdown(z0):
             self._fail(res, "takeoff_at_touchdown")
             return res
         events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
@@ -301,6 +311,13 @@ class HybridRunner:
         if not len(sol.t_events[0]):
             return self._fail(res, timeout_status)
         return sol
+
+    def _leaving_at_touchdown(self, z0) -> bool:
+        """A compliant touchdown whose foot moves out of the ground (dz = 0, dz_dot <= 0)."""
+        if not isinstance(self.ssp, CompliantStance):
+            return False
+        deformation = self.ssp.contact(z0).deformation
+        return deformation[1] <= 0.0 and deformation[3] <= 0.0
 
     @staticmethod
     def _fail(res, status, message=None):

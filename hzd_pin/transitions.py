@@ -25,9 +25,7 @@ from .robot import FiveLinkRobot
 from .zero_dynamics import CompliantStance, Flight, RigidStance
 
 __all__ = ["compliant_takeoff", "compliant_landing", "rigid_takeoff", "rigid_landing",
-           "inelastic_impact", "relabel", "TRANSITION_FD_STEP"]
-
-TRANSITION_FD_STEP = 1e-6  # central differences of the (smooth, closed-form) rigid take-off lift
+           "inelastic_impact", "relabel"]
 
 
 def compliant_takeoff(ssp: CompliantStance, z_s):
@@ -60,14 +58,8 @@ def compliant_landing(flight: Flight, z_f):
 
 
 def rigid_takeoff(ssp: RigidStance, z_s):
-    """``(z_f+, D)``: the 2-D stance state lifted to flight coordinates, D (6, 2)."""
-    z_s = np.asarray(z_s, float)
-    D = np.empty((6, 2))
-    for i, h in enumerate((TRANSITION_FD_STEP, TRANSITION_FD_STEP * max(1.0, abs(z_s[1])))):
-        e = np.zeros(2)
-        e[i] = h
-        D[:, i] = (ssp.flight_state(z_s + e) - ssp.flight_state(z_s - e)) / (2 * h)
-    return ssp.flight_state(z_s), D
+    """``(z_f+, D)``: the 2-D stance state lifted to flight coordinates, D (6, 2) closed form."""
+    return ssp.flight_state(z_s, with_jacobian=True)
 
 
 def rigid_landing(flight: Flight, z_f):

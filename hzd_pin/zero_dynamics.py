@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .ground import CompliantGround, ExponentialNormal, HertzNormal, SilvaNormal
-from .posture import OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureMap, PostureTable, rotation
+from .posture import JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureMap, PostureTable, rotation
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
@@ -186,6 +186,16 @@ class CompliantStance(_Phase):
             self._last = (key, out)
         return out
 
+    def left_limit(self, z) -> np.ndarray:
+        """f at z as the limit from inside the contact (dz -> 0+): at take-off the force of
+        :meth:`contact` is already 0 but the Silva tangential spring still pulls."""
+        c = self.contact(z)
+        fx, fz = c.force
+        if c.deformation[1] <= 0.0:
+            fx, fz = self.ground.surface_force(c.deformation[0], c.deformation[2])
+        m = self.mass
+        return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
+
     def __call__(self, t, z) -> np.ndarray:
         c = self.contact(z)
         fx, fz = c.force
@@ -225,17 +235,57 @@ class CompliantStance(_Phase):
 
     def jacobian(self, t, z) -> np.ndarray:
         """Analytic df/dz, (6, 6)."""
-        c = self.contact(z)
-        dth, dd, ddef = self._partials(z, c)
-        dF = c.dforce @ ddef
-        F, d = c.force, c.d
+        return self.linearization(z)[1]
+
+    def linearization(self, z):
+        """``(f(z), df/dz)`` in one pass, in scalar arithmetic (the variational equations'
+        inner loop).  Chain rule through the posture's s-derivatives (see :meth:`_partials`,
+        the array form of the same derivation, kept for the guard gradient)."""
+        x, zc, theta, px, pz, sigma = np.asarray(z, dtype=float).tolist()
+        m, span = self.mass, self.constraint.span
+        phase = (x - self.constraint.xi_start) / span
+        rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = self.posture.terms(phase, JACOBIAN_TERMS)
+        s_dot = px / (m * span)
+        th = (sigma - beta * s_dot) / inertia
+        th_x = (-dbeta * s_dot - th * dinertia) / (inertia * span)
+        th_px = -beta / (inertia * m * span)
+        th_sig = 1.0 / inertia
+        c, sn = math.cos(theta), math.sin(theta)
+        e0, e1 = rz * th + drx * s_dot, -rx * th + drz * s_dot
+        d0, d1 = c * rx + sn * rz, -sn * rx + c * rz
+        dd0, dd1 = c * e0 + sn * e1, -sn * e0 + c * e1  # d_dot
+        # body-frame derivatives of e, then rotate
+        ex_x = rz * th_x + (drz * th + ddrx * s_dot) / span
+        ez_x = -rx * th_x + (-drx * th + ddrz * s_dot) / span
+        ex_p, ez_p = rz * th_px + drx / (m * span), -rx * th_px + drz / (m * span)
+        ex_s, ez_s = rz * th_sig, -rx * th_sig
+        # d(d)/dx, d(d)/dtheta
+        r0, r1 = drx / span, drz / span
+        d0_x, d1_x = c * r0 + sn * r1, -sn * r0 + c * r1
+        d0_t, d1_t = c * rz - sn * rx, -sn * rz - c * rx  # R Omega rho
+        # d(d_dot)/(x, theta, px, sigma)
+        v0_x, v1_x = c * ex_x + sn * ez_x, -sn * ex_x + c * ez_x
+        v0_t, v1_t = c * e1 - sn * e0, -sn * e1 - c * e0  # R Omega e
+        v0_p, v1_p = c * ex_p + sn * ez_p, -sn * ex_p + c * ez_p
+        v0_s, v1_s = c * ex_s + sn * ez_s, -sn * ex_s + c * ez_s
+        deformation = (x + d0, -(zc + d1), px / m + dd0, -(pz / m + dd1))
+        (fx, fz), G = self.ground.contact_force(*deformation)
+        D = np.array([
+            [1.0 + d0_x, 0.0, d0_t, 0.0, 0.0, 0.0],
+            [-d1_x, -1.0, -d1_t, 0.0, 0.0, 0.0],
+            [v0_x, 0.0, v0_t, 1.0 / m + v0_p, 0.0, v0_s],
+            [-v1_x, 0.0, -v1_t, -v1_p, -1.0 / m, -v1_s],
+        ])
+        dF = G @ D
         J = np.zeros((6, 6))
-        J[0, 3] = J[1, 4] = 1.0 / self.mass
-        J[2] = dth
-        J[3] = dF[0]
-        J[4] = dF[1]
-        J[5] = dd[1] * F[0] + d[1] * dF[0] - dd[0] * F[1] - d[0] * dF[1]
-        return J
+        J[0, 3] = J[1, 4] = 1.0 / m
+        J[2, 0], J[2, 3], J[2, 5] = th_x, th_px, th_sig
+        J[3:5] = dF
+        J[5] = d1 * dF[0] - d0 * dF[1]
+        J[5, 0] += d1_x * fx - d0_x * fz
+        J[5, 2] += d1_t * fx - d0_t * fz
+        f = np.array([px / m, pz / m, th, fx, fz - m * GRAVITY, d1 * fx - d0 * fz])
+        return f, J
 
     # ----------------------------------------------------------------- guard
     def com_height(self, z) -> float:
@@ -364,27 +414,47 @@ class RigidStance(_Phase):
     dim = 2
 
     def geometry(self, xi: float, exact: bool = False):
-        """``(theta, z_CM, dtheta/dxi, dz_CM/dxi, inertia, beta)`` of the posture at xi."""
+        """Posture on the pinned foot at xi, with xi-derivatives, all closed form.
+
+        Returns ``(theta, z, theta', z', theta'', z'', I, I', beta, beta')`` where ' is
+        d/dxi; ``I``, ``beta`` as in :mod:`hzd_pin.posture` (beta per unit phase rate).
+        """
         span = self.constraint.span
-        rx, rz, drx, drz, inertia, beta = (self.exact_posture if exact else self.posture).terms(
-            (xi - self.constraint.xi_start) / span, STANCE_TERMS)
+        rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = (
+            self.exact_posture if exact else self.posture).terms((xi - self.constraint.xi_start) / span, JACOBIAN_TERMS)
+        drx, drz, ddrx, ddrz = drx / span, drz / span, ddrx / span**2, ddrz / span**2  # per m of xi
         A2 = rx * rx + rz * rz
         if xi * xi >= A2:
             raise ValueError(f"xi = {xi:.4g} m is beyond the leg's reach {math.sqrt(A2):.4g} m")
         A = math.sqrt(A2)
+        dA = (rx * drx + rz * drz) / A
+        ddA = (drx * drx + drz * drz + rx * ddrx + rz * ddrz - dA * dA) / A
         phi = math.atan2(rz, rx)
-        theta = phi + math.acos(-xi / A)
+        dphi = (rx * drz - rz * drx) / A2
+        ddphi = (rx * ddrz - rz * ddrx) / A2 - 2.0 * dphi * dA / A
+        u = -xi / A
+        du = -1.0 / A + xi * dA / A2
+        ddu = 2.0 * dA / A2 + xi * ddA / A2 - 2.0 * xi * dA * dA / (A2 * A)
+        w = math.sqrt(1.0 - u * u)
+        theta = phi + math.acos(u)
+        dtheta = dphi - du / w
+        ddtheta = ddphi - ddu / w - u * du * du / w**3
         zc = math.sqrt(A2 - xi * xi)
-        dA = (rx * drx + rz * drz) / (A * span)
-        dphi = (rx * drz - rz * drx) / (A2 * span)
-        dtheta = dphi + (1.0 / A - xi * dA / A2) / math.sqrt(1.0 - xi * xi / A2)
         dz = (A * dA - xi) / zc
-        return theta, zc, dtheta, dz, inertia, beta
+        ddz = (dA * dA + A * ddA - 1.0 - dz * dz) / zc
+        return theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia / span, beta, dbeta / span
 
     def kappa(self, xi: float, exact: bool = False) -> float:
-        """``L = kappa(xi) xidot`` (kg m^2 / m ... i.e. kg m)."""
-        theta, zc, dtheta, dz, inertia, beta = self.geometry(xi, exact)
-        return inertia * dtheta + beta / self.constraint.span + self.mass * (zc - xi * dz)
+        """``L = kappa(xi) xidot`` (kg m)."""
+        return self.kappa_and_derivative(xi, exact)[0]
+
+    def kappa_and_derivative(self, xi: float, exact: bool = False):
+        """``(kappa, dkappa/dxi)``, closed form (second derivatives of the posture)."""
+        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = self.geometry(xi, exact)
+        span, m = self.constraint.span, self.mass
+        k = inertia * dtheta + beta / span + m * (zc - xi * dz)
+        dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
+        return k, dk
 
     def com_height(self, z) -> float:
         """CoM height above the pinned foot, m (0 when the posture cannot reach xi)."""
@@ -392,30 +462,24 @@ class RigidStance(_Phase):
         rx, rz = self.posture.terms(self.constraint.phase(xi), STANCE_TERMS[:2])
         return math.sqrt(max(rx * rx + rz * rz - xi * xi, 0.0))
 
-    def _dkappa(self, xi: float) -> float:
-        h = RIGID_FD_STEP
-        return (self.kappa(xi + h) - self.kappa(xi - h)) / (2 * h)
-
     def __call__(self, t, z) -> np.ndarray:
         xi, L = float(z[0]), float(z[1])
         return np.array([L / self.kappa(xi), self.mass * GRAVITY * xi])
 
     def jacobian(self, t, z) -> np.ndarray:
-        """df/dz, (2, 2); dkappa/dxi by central differences of the closed-form kappa."""
+        """Analytic df/dz, (2, 2)."""
         xi, L = float(z[0]), float(z[1])
-        k = self.kappa(xi)
-        return np.array([[-L * self._dkappa(xi) / k**2, 1.0 / k], [self.mass * GRAVITY, 0.0]])
+        k, dk = self.kappa_and_derivative(xi)
+        return np.array([[-L * dk / k**2, 1.0 / k], [self.mass * GRAVITY, 0.0]])
 
-    def accelerations(self, z):
+    def accelerations(self, z, exact: bool = False):
         """``(xidot, xiddot, zdot, zddot)`` of the CoM on the manifold, m/s and m/s^2."""
         xi, L = float(z[0]), float(z[1])
-        k, dk = self.kappa(xi), self._dkappa(xi)
+        g = self.geometry(xi, exact)
+        k, dk = self.kappa_and_derivative(xi, exact)
         xid = L / k
         xidd = (self.mass * GRAVITY * xi - dk * xid * xid) / k
-        h = RIGID_FD_STEP
-        dz = self.geometry(xi)[3]
-        ddz = (self.geometry(xi + h)[3] - self.geometry(xi - h)[3]) / (2 * h)
-        return xid, xidd, dz * xid, ddz * xid * xid + dz * xidd
+        return xid, xidd, g[3] * xid, g[5] * xid * xid + g[3] * xidd
 
     def contact_force(self, z) -> np.ndarray:
         """Ground reaction on the pinned foot, ``F = m (r_CM'' + g e_z)``, (2,), N."""
@@ -427,7 +491,8 @@ class RigidStance(_Phase):
         return float(self.contact_force(z)[1])
 
     def takeoff_guard_gradient(self, z) -> np.ndarray:
-        """d F_z / dz, (2,), by central differences of the smooth guard."""
+        """d F_z / dz, (2,), by central differences of the closed-form guard (its analytic
+        form would need third derivatives of the posture)."""
         z = np.asarray(z, dtype=float)
         out = np.zeros(2)
         for i, h in enumerate((RIGID_FD_STEP, RIGID_FD_STEP * max(1.0, abs(z[1])))):
@@ -436,23 +501,38 @@ class RigidStance(_Phase):
             out[i] = (self.takeoff_guard(z + e) - self.takeoff_guard(z - e)) / (2 * h)
         return out
 
-    def flight_state(self, z) -> np.ndarray:
-        """z_f = [x, z, theta, xdot, zdot, sigma_CM] of the state on the manifold (x from the foot)."""
+    def flight_state(self, z, with_jacobian: bool = False):
+        """z_f = [x, z, theta, xdot, zdot, sigma_CM] of the state on the manifold (x from the
+        foot); with ``with_jacobian`` also d z_f / d(xi, L), (6, 2), closed form."""
         xi, L = float(z[0]), float(z[1])
-        theta, zc, dtheta, dz, inertia, beta = self.geometry(xi)
-        xid = L / self.kappa(xi)
+        theta, zc, dtheta, dz, ddtheta, ddz, *_ = self.geometry(xi)
+        k, dk = self.kappa_and_derivative(xi)
+        m = self.mass
+        xid = L / k
         zd = dz * xid
-        sigma = L - self.mass * (zc * xid - xi * zd)
-        return np.array([xi, zc, theta, xid, zd, sigma])
+        lever = zc - xi * dz  # (r_CM x v_CM)_y = xid (z - xi z')
+        z_f = np.array([xi, zc, theta, xid, zd, L - m * lever * xid])
+        if not with_jacobian:
+            return z_f
+        dxid = (-L * dk / k**2, 1.0 / k)
+        D = np.array([
+            [1.0, 0.0],
+            [dz, 0.0],
+            [dtheta, 0.0],
+            list(dxid),
+            [ddz * xid + dz * dxid[0], dz * dxid[1]],
+            [-m * (-xi * ddz * xid + lever * dxid[0]), 1.0 - m * lever * dxid[1]],
+        ])
+        return z_f, D
 
     def full_state(self, z) -> FullState:
         """(q, v, a, tau, F) of the full model, stance foot pinned at the origin."""
         xi = float(z[0])
-        theta, zc, dtheta, dz, inertia, beta = self.geometry(xi, exact=True)
-        xid, xidd, zd, zdd = self.accelerations(z)
+        theta, zc, dtheta, *_ = self.geometry(xi, exact=True)
+        xid, xidd, zd, zdd = self.accelerations(z, exact=True)
         P = self.exact_posture(self.constraint.phase(xi))
         q, v = self._lift(xi, zc, theta, xid, zd, dtheta * xid, P)
         return self._full_order(q, v, P, xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY]))
 
 
-RIGID_FD_STEP = 1e-6  # m; central differences of closed-form smooth functions of xi (error ~1e-12)
+RIGID_FD_STEP = 1e-6  # m (and relative for L): central differences of the closed-form guard (error ~1e-11)

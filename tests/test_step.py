@@ -1,0 +1,201 @@
+"""One hybrid step: events, typed failures, sampled full-order physics, energy balance,
+fundamental and saltation matrices against finite differences of the flow and step maps."""
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from hzd_pin.floquet import finite_difference_jacobian
+from hzd_pin.ground import load_ground
+from hzd_pin.initial_guess import heuristic_gait
+from hzd_pin.robot import FiveLinkRobot
+from hzd_pin.step import HybridRunner, StepOptions, sample_step
+
+SALTATION_RTOL = 1e-6  # the issue's bound for saltation vs finite differences of the step map
+ENERGY_RTOL = 1e-6  # work of torques + ground work = change of energy
+EOM_TOL = 1e-8  # sampled trajectory satisfies M a + h = S^T tau + J^T F
+FD_STEP = 3e-6  # relative step per coordinate: truncation ~h^2 vs integration noise 1e-12/h (measured best)
+TIGHT = dict(rtol=1e-12, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return FiveLinkRobot()
+
+
+@pytest.fixture(scope="module")
+def guess():
+    return heuristic_gait(2.0)
+
+
+def make_runner(robot, guess, ground, **options):
+    return HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight,
+                        load_ground(ground), StepOptions(**options))
+
+
+def start_state(run, guess):
+    if run.kind == "compliant":
+        return run.touchdown_state(guess.theta, guess.xdot, guess.zdot)
+    xi = -0.05  # a touchdown with a pushing normal force for this posture
+    return np.array([xi, run.ssp.kappa(xi) * guess.xdot])
+
+
+GROUNDS = ["peat", "peat_silva", "rigid"]
+
+
+@pytest.fixture(scope="module", params=GROUNDS)
+def stepped(request, robot, guess):
+    run = make_runner(robot, guess, request.param, **TIGHT)
+    z0 = start_state(run, guess)
+    return run, z0, run.step(z0, variational=True)
+
+
+# ----------------------------------------------------------------- the step
+def test_step_completes_with_events_at_the_guards(stepped):
+    run, z0, res = stepped
+    assert res.success, res.message
+    assert 0.02 < res.t_ssp < 0.5 and 0.01 < res.t_flight < 0.5
+    assert abs(run.ssp.takeoff_guard(res.z_ssp_minus)) < 1e-8 * (1.0 if run.kind == "compliant" else 100.0)
+    assert abs(run.flight.landing_guard(res.z_flight_minus)) < 1e-10
+    assert res.step_length > 0.1
+    np.testing.assert_allclose(res.z_flight_plus, run.takeoff_map(res.z_ssp_minus))
+
+
+def test_sampled_trajectory_satisfies_the_equations_of_motion(stepped, robot):
+    run, _, res = stepped
+    traj = sample_step(run, res)
+    assert len(traj["t"]) == 400 and traj["phase"].count("ssp") == 200
+    B = robot.actuation_matrix(1)
+    worst = 0.0
+    for q, v, a, tau, F in zip(traj["q"], traj["v"], traj["a"], traj["tau"], traj["force"]):
+        M, h, J = robot.mass_matrix(q), robot.nonlinear_effects(q, v), robot.foot_jacobian(q, "foot1")
+        worst = max(worst, np.abs(M @ a + h - B @ tau - J.T @ F).max() / max(np.abs(M @ a).max(), np.abs(h).max(), 1))
+    assert worst < EOM_TOL
+    assert np.all(traj["force"][traj["t"] > res.t_ssp] == 0.0)
+
+
+def _power(run, res, phase_name):
+    """Integrands for the energy balance: actuator power and ground power, W."""
+    robot = run.robot
+    phase, sol, n = (run.ssp, res.sol_ssp, run.ssp.dim) if phase_name == "ssp" else (run.flight, res.sol_flight, 6)
+
+    def state(t):
+        return phase.full_state(sol(t)[:n])
+
+    def actuator(t):
+        fs = state(t)
+        return fs.tau @ (robot.qb_sign(1) * fs.v[robot.qb_index(1)])
+
+    def ground(t):
+        fs = state(t)
+        return fs.force @ robot.foot_velocity(fs.q, fs.v, "foot1")
+
+    return state, actuator, ground
+
+
+@pytest.mark.parametrize("phase_name", ["ssp", "flight"])
+def test_energy_balance_over_each_phase(stepped, phase_name):
+    """Work of the torques + work of the ground = change of total energy (1e-6 relative)."""
+    run, _, res = stepped
+    duration = res.t_ssp if phase_name == "ssp" else res.t_flight
+    state, actuator, ground = _power(run, res, phase_name)
+    robot = run.robot
+    e0, e1 = (robot.energy(state(t).q, state(t).v) for t in (0.0, duration))
+    w_act = quad(actuator, 0.0, duration, epsabs=1e-10, epsrel=1e-10, limit=200)[0]
+    w_ground = quad(ground, 0.0, duration, epsabs=1e-10, epsrel=1e-10, limit=200)[0]
+    scale = max(abs(w_act), abs(w_ground), abs(e1 - e0), 1.0)
+    assert abs(w_act + w_ground - (e1 - e0)) < ENERGY_RTOL * scale
+    if run.kind == "rigid":
+        assert abs(w_ground) < 1e-9  # a pinned foot does no work
+
+
+# ----------------------------------------------------- variational vs. finite differences
+def test_fundamental_matrices_equal_finite_differences_of_the_flow(stepped):
+    run, z0, res = stepped
+    # start 10 % into each phase: at touchdown the contact force is only C1 in the state
+    # (dz**nu, nu ~ 1.14), which central differences straddling dz = 0 cannot resolve
+    for phase, sol, duration, phi in ((run.ssp, res.sol_ssp, res.t_ssp, res.phi_ssp),
+                                      (run.flight, res.sol_flight, res.t_flight, res.phi_flight)):
+        z_start = sol(0.1 * duration)[:phase.dim]
+        duration *= 0.8  # stay clear of the guard: a fixed-time flow map
+
+        def flow(z, phase=phase, duration=duration):
+            return run.integrate_phase(phase, z, duration, "DOP853", False).y[:, -1]
+
+        fd = finite_difference_jacobian(flow, z_start, step=FD_STEP)
+        var = run.integrate_phase(phase, z_start, duration, "DOP853", True).y[phase.dim:, -1].reshape(phase.dim, -1)
+        assert np.abs(var - fd).max() <= 1e-6 * np.abs(fd).max()
+    assert phi is not None
+
+
+def _hybrid_time_map(run, first, second, guard, reset, t_total):
+    """Flow of phase ``first`` until its guard, reset, then ``second`` up to total time."""
+
+    def G(z):
+        ev = lambda t, y: guard(y)  # noqa: E731
+        ev.terminal, ev.direction = True, -1.0
+        sol = run.integrate_phase(first, z, 1.0, "DOP853", False, events=[ev])
+        t_hit, z_hit = sol.t_events[0][0], sol.y_events[0][0]
+        return run.integrate_phase(second, reset(z_hit), t_total - t_hit, "DOP853", False).y[:, -1]
+
+    return G
+
+
+def test_saltation_matrices_equal_finite_differences_of_the_step_map(stepped):
+    """Phi_after C Phi_before equals the FD Jacobian of the fixed-time map across each event."""
+    run, z0, res = stepped
+    # take-off: from 80 % of the SSP to 30 % into the flight
+    tau0, tau1 = 0.8 * res.t_ssp, 0.3 * res.t_flight
+    z_before = res.sol_ssp(tau0)[:run.ssp.dim]
+    G = _hybrid_time_map(run, run.ssp, run.flight, run.ssp.takeoff_guard, run.takeoff_map, res.t_ssp - tau0 + tau1)
+    phi_a = run.integrate_phase(run.ssp, z_before, res.t_ssp - tau0, "DOP853", True).y[run.ssp.dim:, -1]
+    phi_b = run.integrate_phase(run.flight, res.z_flight_plus, tau1, "DOP853", True).y[6:, -1]
+    analytic = phi_b.reshape(6, 6) @ run.saltation_takeoff(res.z_ssp_minus) @ phi_a.reshape(run.ssp.dim, -1)
+    fd = finite_difference_jacobian(G, z_before, step=FD_STEP)
+    print("takeoff rel err", np.abs(analytic - fd).max() / np.abs(fd).max())
+    assert np.abs(analytic - fd).max() <= SALTATION_RTOL * np.abs(fd).max()
+    # landing: from 70 % of the flight into the next SSP
+    tau0 = 0.7 * res.t_flight
+    z_before = res.sol_flight(tau0)[:6]
+    z_next, _ = run.landing_map(res.z_flight_minus)
+    tau1 = 0.2 * res.t_ssp
+    G = _hybrid_time_map(run, run.flight, run.ssp, run.flight.landing_guard, lambda z: run.landing_map(z)[0],
+                         res.t_flight - tau0 + tau1)
+    phi_a = run.integrate_phase(run.flight, z_before, res.t_flight - tau0, "DOP853", True).y[6:, -1].reshape(6, 6)
+    phi_b = run.integrate_phase(run.ssp, z_next, tau1, "DOP853", True).y[run.ssp.dim:, -1]
+    analytic = phi_b.reshape(run.ssp.dim, -1) @ run.saltation_landing(res.z_flight_minus) @ phi_a
+    fd = finite_difference_jacobian(G, z_before, step=FD_STEP)
+    print("landing rel err", np.abs(analytic - fd).max() / np.abs(fd).max())
+    assert np.abs(analytic - fd).max() <= SALTATION_RTOL * np.abs(fd).max()
+
+
+# -------------------------------------------------------------- failures
+def test_failures_are_typed_results_not_exceptions(robot, guess):
+    run = make_runner(robot, guess, "peat")
+    z0 = start_state(run, guess)
+    res = make_runner(robot, guess, "peat", max_penetration=0.001).step(z0)  # nominal peak is several mm
+    assert not res.success and res.status == "excessive_penetration"
+    res = make_runner(robot, guess, "peat", min_com_height=0.53).step(z0)  # the CoM dips below 0.53 m
+    assert not res.success and res.status == "fell"
+    lift = z0.copy()
+    lift[4] = +robot.mass * 1.0  # the foot leaves at once
+    res = run.step(lift)
+    assert not res.success and res.status == "takeoff_at_touchdown"
+    res = make_runner(robot, guess, "peat", t_max_ssp=0.01).step(z0)
+    assert not res.success and res.status == "no_takeoff" and "time limit" in res.message
+    rigid = make_runner(robot, guess, "rigid")
+    res = rigid.step(np.array([-0.1, rigid.ssp.kappa(-0.1) * 2.0]))  # this posture would pull on the ground
+    assert not res.success and res.status == "takeoff_at_touchdown"
+
+
+def test_no_event_at_the_phase_start(stepped):
+    """Both phases start on their guard surface's far side: no zero-length phase."""
+    run, z0, res = stepped
+    assert res.t_ssp > 1e-3 and res.t_flight > 1e-3
+    if run.kind == "compliant":
+        assert run.ssp.takeoff_guard(z0) == pytest.approx(0.0, abs=1e-12)  # touchdown: zero penetration
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="unknown ssp_method 'Euler'; valid: Radau"):
+        StepOptions(ssp_method="Euler")
