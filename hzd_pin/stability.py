@@ -21,14 +21,16 @@ import math
 
 import numpy as np
 
+from scipy.optimize import root
+
 from .floquet import FloquetResult, finite_difference_jacobian, floquet_multipliers, monodromy_from_pieces
 from .posture import SWING_TERMS
 from .step import HybridRunner, StepResult
 
 __all__ = ["monodromy", "floquet_variational", "landing_surface_point", "poincare_map",
-           "floquet_finite_difference", "FD_POINCARE_STEP"]
+           "floquet_finite_difference", "periodic_orbit", "FD_STEP_FACTOR"]
 
-FD_POINCARE_STEP = 1e-5  # relative; ~ (integration error 1e-8 x 1e-2 margin)^(1/3) for central differences
+FD_STEP_FACTOR = 0.05  # relative FD step = 0.05 rtol^(1/3): central differences balance h^2 against rtol/h
 
 
 def monodromy(runner: HybridRunner, step: StepResult):
@@ -70,8 +72,14 @@ def poincare_map(runner: HybridRunner, y) -> np.ndarray:
     return step.z_flight_minus[[0, 2, 3, 4, 5]]
 
 
-def floquet_finite_difference(runner: HybridRunner, z_flight_minus, step: float = FD_POINCARE_STEP) -> FloquetResult:
-    """Nontrivial multipliers from the central-difference Jacobian of :func:`poincare_map`."""
+def floquet_finite_difference(runner: HybridRunner, z_flight_minus, step: float | None = None) -> FloquetResult:
+    """Nontrivial multipliers from the central-difference Jacobian of :func:`poincare_map`.
+
+    ``step`` is relative per coordinate; by default ``FD_STEP_FACTOR * rtol**(1/3)`` of the
+    runner's integrator tolerance (measured best on the bundled orbits).
+    """
+    if step is None:
+        step = FD_STEP_FACTOR * runner.options.rtol ** (1.0 / 3.0)
     y = np.asarray(z_flight_minus, dtype=float)[[0, 2, 3, 4, 5]]
     J = finite_difference_jacobian(lambda yy: poincare_map(runner, yy), y, step=step)
     lam = np.linalg.eigvals(J)
@@ -79,3 +87,28 @@ def floquet_finite_difference(runner: HybridRunner, z_flight_minus, step: float 
     residual = float(np.linalg.norm(poincare_map(runner, y) - y) / max(np.linalg.norm(y), 1.0))
     return FloquetResult(multipliers=lam, max_abs=float(np.abs(lam).max()), trivial=complex("nan"),
                          flow_residual=residual, method="finite-difference Poincare map (landing surface)")
+
+
+# typical sizes of the stance coordinates, to scale the fixed-point residual
+STATE_SCALES = {6: np.array([0.01, 0.01, 0.01, 1.0, 1.0, 0.1]), 2: np.array([0.01, 1.0])}
+FIXED_POINT_XTOL = 1e-13
+
+
+def periodic_orbit(runner: HybridRunner, z0):
+    """The limit cycle of a fixed controller: ``z_s+`` with ``P(z) = z`` for the step map P.
+
+    Powell's hybrid method (scipy ``root``) on the scaled residual ``(P(z) - z) / scale``;
+    a failed step counts as a large residual.  Returns ``(z_star, step, residual)`` where
+    ``residual = max |P(z) - z|`` (unscaled) and ``step`` is the step from ``z_star``.
+    """
+    scale = STATE_SCALES[runner.ssp.dim]
+
+    def F(z):
+        res = runner.step(z)
+        return (res.z_next - z) / scale if res.success else np.full(len(z), 1e3)
+
+    sol = root(F, np.asarray(z0, float), method="hybr", options={"xtol": FIXED_POINT_XTOL})
+    step = runner.step(sol.x)
+    if not step.success:
+        raise ValueError(f"no periodic orbit found: the step from the last iterate fails ({step.message})")
+    return sol.x, step, float(np.abs(step.z_next - sol.x).max())

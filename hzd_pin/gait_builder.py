@@ -1,0 +1,108 @@
+"""From a periodic step of the hybrid zero dynamics to a gait file (GAIT_FORMAT.md).
+
+:func:`cost_of_transport` evaluates eq. (17) -- the positive mechanical work of the four
+actuators over one step per weight and step length -- by composite Gauss-Legendre
+quadrature of the joint powers on the integrators' dense output; :func:`build_gait`
+assembles the :class:`~hzd_pin.gait.Gait` (trajectory sampled at >= 200 points per phase,
+parameters that rebuild the controller, Floquet multipliers, solver record).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import __version__
+from .floquet import FloquetResult
+from .gait import Gait, Trajectory, robot_record
+from .robot import GRAVITY
+from .step import HybridRunner, StepResult, sample_step
+
+__all__ = ["cost_of_transport", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
+
+QUADRATURE_PANELS = 200  # per phase; the positive part max(0, P) kinks where a power changes sign
+QUADRATURE_ORDER = 5  # Gauss-Legendre points per panel
+Z_SSP_COORDINATES = {
+    "compliant": ["x_CM [m]", "z_CM [m]", "theta_HAT [rad]", "p_x = m xdot_CM [kg m/s]", "p_z = m zdot_CM [kg m/s]",
+                  "sigma_CM [kg m^2/s]"],
+    "rigid": ["xi = x_CM - x_foot [m]", "L_foot, angular momentum about the stance foot [kg m^2/s]"],
+}
+Z_FLIGHT_COORDINATES = ["x_CM [m]", "z_CM [m]", "theta_HAT [rad]", "xdot_CM [m/s]", "zdot_CM [m/s]",
+                        "sigma_CM [kg m^2/s]"]
+
+
+def _joint_powers(runner: HybridRunner, phase, sol, dim: int, times: np.ndarray) -> np.ndarray:
+    robot = runner.robot
+    idx, sign = robot.qb_index(1), robot.qb_sign(1)
+    out = np.empty((len(times), 4))
+    for k, t in enumerate(times):
+        fs = phase.full_state(sol(t)[:dim])
+        out[k] = fs.tau * sign * fs.v[idx]  # u_i qdot_b,i (paper signs)
+    return out
+
+
+def cost_of_transport(runner: HybridRunner, step: StepResult) -> dict:
+    """Eq. (17) and the work bookkeeping of one step.
+
+    Returns ``{"cost_of_transport", "positive_work", "negative_work"}`` (dimensionless, J,
+    J): positive work summed joint by joint (``sum_i int max(0, u_i qdot_i) dt``), so a
+    joint that brakes while another drives is not netted out.
+    """
+    nodes, weights = np.polynomial.legendre.leggauss(QUADRATURE_ORDER)
+    positive = negative = 0.0
+    for phase, sol, duration, dim in ((runner.ssp, step.sol_ssp, step.t_ssp, runner.ssp.dim),
+                                      (runner.flight, step.sol_flight, step.t_flight, 6)):
+        edges = np.linspace(0.0, duration, QUADRATURE_PANELS + 1)
+        half = 0.5 * np.diff(edges)
+        times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
+        w = (half[:, None] * weights).ravel()
+        P = _joint_powers(runner, phase, sol, dim, times)
+        positive += float(w @ np.maximum(P, 0.0).sum(axis=1))
+        negative += float(w @ np.minimum(P, 0.0).sum(axis=1))
+    weight = runner.robot.mass * GRAVITY
+    return {"cost_of_transport": positive / (weight * step.step_length),
+            "positive_work": positive, "negative_work": negative}
+
+
+def gait_parameters(runner: HybridRunner, step: StepResult) -> dict:
+    """The ``parameters`` object: everything that rebuilds the controller and the orbit."""
+    return {
+        "bezier_degree": runner.vc_ssp.degree,
+        "q_b": ["theta_H stance", "theta_H swing", "theta_K stance", "theta_K swing"],
+        "phase_variable": "s = (x - xi[0]) / (xi[1] - xi[0]), x = CoM horizontal position relative to the "
+                          "stance foot's touchdown point (m); alpha[:, 0] is q_b at s = 0, alpha[:, 6] at s = 1",
+        "alpha_ssp": runner.vc_ssp.alpha.tolist(),
+        "alpha_flight": runner.vc_flight.alpha.tolist(),
+        "xi_ssp": [runner.vc_ssp.xi_start, runner.vc_ssp.xi_end],
+        "xi_flight": [runner.vc_flight.xi_start, runner.vc_flight.xi_end],
+        "z_ssp_plus": np.asarray(step.z_ssp_plus, float).tolist(),
+        "z_ssp_coordinates": Z_SSP_COORDINATES[runner.kind],
+        "z_flight_plus": np.asarray(step.z_flight_plus, float).tolist(),
+        "z_flight_coordinates": Z_FLIGHT_COORDINATES,
+    }
+
+
+def build_gait(runner: HybridRunner, step: StepResult, speed: float, floquet: FloquetResult,
+               solver: dict | None = None) -> Gait:
+    """The gait file of a (periodic) step."""
+    robot = runner.robot
+    samples = sample_step(runner, step)
+    # tau in the file is about each URDF joint's own axis (GAIT_FORMAT.md / hzd_pin.gait)
+    samples["tau"] = samples["tau"] * robot.qb_sign(1)
+    work = cost_of_transport(runner, step)
+    solver = dict(solver or {})
+    solver.setdefault("package_version", __version__)
+    return Gait(
+        robot=robot_record(robot, stance_foot=runner.ssp.stance_foot),
+        ground=runner.ground.to_dict(),
+        speed=float(speed),
+        step_length=float(step.step_length),
+        t_ssp=float(step.t_ssp),
+        t_flight=float(step.t_flight),
+        cost_of_transport=work["cost_of_transport"],
+        floquet={"multipliers": [[float(z.real), float(z.imag)] for z in floquet.multipliers],
+                 "max_abs": float(floquet.max_abs), "method": floquet.method},
+        parameters=gait_parameters(runner, step),
+        solver=solver,
+        trajectory=Trajectory(**samples),
+        extra={"work": {"positive_J": work["positive_work"], "negative_J": work["negative_work"]}},
+    )
