@@ -62,7 +62,7 @@ class StepOptions:
 
     rtol: float = 1e-8
     atol: float = 1e-10
-    ssp_method: str = "Radau"
+    ssp_method: str = "LSODA"  # fastest at equal accuracy on both grounds (scripts/bench.py); Radau is slower here
     flight_method: str = "DOP853"
     t_max_ssp: float = 1.0  # s
     t_max_flight: float = 1.0  # s
