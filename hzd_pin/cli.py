@@ -124,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
         "fit", help="fit the exponential normal law (eq. 2) to a Silva drop (paper Sect. 3.1, Fig. 6)")
     fit.add_argument("--source", default="peat_silva", help="ground with the Silva normal law to imitate")
     fit.add_argument("-o", "--output", default=None,
-                     help="TOML file to write (default: the packaged default ground peat.toml)")
+                     help="TOML file to write (default, only for --source peat_silva: the packaged default ground peat.toml)")
     fit.add_argument("--plot", metavar="DIR", default=None, help="also write Figs. 1 and 6 (PNG, PDF) into DIR")
     fit.set_defaults(func=_cmd_ground_fit)
     return parser
@@ -137,6 +137,9 @@ def main(argv=None) -> int:
         return args.func(args)
     except HzdPinError as exc:
         print(f"hzd-pin: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:  # a file the user named cannot be read or written
+        print(f"hzd-pin: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("hzd-pin: interrupted", file=sys.stderr)

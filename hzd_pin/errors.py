@@ -6,7 +6,7 @@ parameter, gait file of another version, ...) is raised as a subclass of
 to do.  The CLI turns these into one line on stderr and a non-zero exit.
 """
 
-__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError"]
+__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError", "OutputError"]
 
 
 class HzdPinError(Exception):
@@ -27,3 +27,7 @@ class GroundModelError(HzdPinError, ValueError):
 
 class GaitFormatError(HzdPinError):
     """A gait file is not a valid ``hzd-pin.gait`` file of a supported version."""
+
+
+class OutputError(HzdPinError):
+    """An output file cannot be written where it was asked for."""

@@ -77,7 +77,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import GroundModelError
+from .errors import GroundModelError, OutputError
 
 try:  # Python >= 3.11
     import tomllib
@@ -136,6 +136,7 @@ HERTZ_NU = 1.5  # Hertz exponent of a point (sphere) pressed into a flat elastic
 PACKAGED_GROUNDS_DIR = Path(__file__).parent / "grounds"  # the packaged *.toml ground files
 
 
+NEW_FILE_MODE = 0o666  # before the umask, like open(): written files are readable by others
 SURFACE_LIMIT_DZ = 1e-300  # m; "dz -> 0+": inside the contact branch, negligible in every term
 EXP_ARGUMENT_LIMIT = 700.0  # exp(700) ~ 1e304: the scalar path saturates instead of raising OverflowError
 
@@ -893,9 +894,15 @@ def ground_toml_text(ground, provenance=None, description=None, comment=None) ->
 def _atomic_path(path):
     """Yield a temporary path next to ``path``; on success move it onto ``path`` (os.replace)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.parent.is_dir():
+        raise OutputError(f"cannot write {path}: directory {path.parent} does not exist")
+    if path.is_dir():
+        raise OutputError(f"cannot write {path}: it is a directory")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, NEW_FILE_MODE & ~umask)
     try:
         yield Path(tmp)
         os.replace(tmp, path)

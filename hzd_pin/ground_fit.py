@@ -77,7 +77,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
 from . import __version__
-from .errors import GroundModelError
+from .errors import GroundModelError, OutputError
 from .ground import (
     GRAVITY,
     HERTZ_NU,
@@ -521,6 +521,9 @@ def hertz_reference(source: CompliantGround, drop: DropTest | None = None) -> He
     return HertzNormal(K=float(source.normal(d_peak, 0.0)) / d_peak**HERTZ_NU, nu=HERTZ_NU)
 
 
+DEFAULT_FIT_SOURCE = "peat_silva"  # the literature ground whose fit is the packaged default peat.toml
+
+
 def ground_fit_command(source_name: str = "peat_silva", output=None, plot_dir=None, drop: DropTest | None = None):
     """``hzd-pin ground fit``: fit eq. (2) to a ground, write the TOML, optionally plot.
 
@@ -544,12 +547,27 @@ def ground_fit_command(source_name: str = "peat_silva", output=None, plot_dir=No
     source = load_ground(source_name)
     if not isinstance(source, CompliantGround):
         raise GroundModelError(f"ground '{source.name}' is {source.kind}; only a compliant ground can be fitted")
-    output = PACKAGED_GROUNDS_DIR / "peat.toml" if output is None else Path(output)
-    result = fit_exponential(source, drop=drop, name=Path(output).stem)
-    paths = [save_ground_toml(result.ground, output, comment=GENERATED_COMMENT.format(source=source_name))]
+    if output is None:
+        if str(source_name) != DEFAULT_FIT_SOURCE:
+            raise GroundModelError(f"give -o/--output: the default output (the packaged peat.toml) is only "
+                                   f"refitted from '{DEFAULT_FIT_SOURCE}'")
+        output = PACKAGED_GROUNDS_DIR / "peat.toml"
+    output = Path(output)
+    if not output.parent.is_dir():
+        raise OutputError(f"cannot write {output}: directory {output.parent} does not exist")
     if plot_dir is not None:
+        plot_dir = Path(plot_dir)
+        if plot_dir.exists() and not plot_dir.is_dir():
+            raise OutputError(f"--plot {plot_dir}: not a directory")
+        if not plot_dir.parent.is_dir():
+            raise OutputError(f"--plot {plot_dir}: directory {plot_dir.parent} does not exist")
+    result = fit_exponential(source, drop=drop, name=output.stem)
+    paths = []
+    if plot_dir is not None:  # plots first: the TOML (the result that matters) is written last
         from .plots_ground import plot_drop_fit, plot_force_deformation
 
+        plot_dir.mkdir(exist_ok=True)
         paths += plot_force_deformation([source, result.ground], plot_dir, drop=result.drop)
         paths += plot_drop_fit(result, plot_dir)
+    paths.insert(0, save_ground_toml(result.ground, output, comment=GENERATED_COMMENT.format(source=source_name)))
     return result, paths

@@ -92,6 +92,7 @@ def floquet_finite_difference(runner: HybridRunner, z_flight_minus, step: float 
 # typical sizes of the stance coordinates, to scale the fixed-point residual
 STATE_SCALES = {6: np.array([0.01, 0.01, 0.01, 1.0, 1.0, 0.1]), 2: np.array([0.01, 1.0])}
 FIXED_POINT_XTOL = 1e-13
+FIXED_POINT_ACCEPT = 1e-8  # relative |P(z) - z| below which the orbit counts as periodic
 
 
 def periodic_orbit(runner: HybridRunner, z0):
@@ -111,4 +112,7 @@ def periodic_orbit(runner: HybridRunner, z0):
     step = runner.step(sol.x)
     if not step.success:
         raise ValueError(f"no periodic orbit found: the step from the last iterate fails ({step.message})")
-    return sol.x, step, float(np.abs(step.z_next - sol.x).max())
+    residual = float(np.abs(step.z_next - sol.x).max())
+    if residual > FIXED_POINT_ACCEPT * max(1.0, float(np.abs(sol.x).max())):
+        raise ValueError(f"no periodic orbit found: |P(z) - z| = {residual:.2e} at the last iterate ({sol.message})")
+    return sol.x, step, residual

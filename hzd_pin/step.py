@@ -39,12 +39,21 @@ STATUS = {
     "no_takeoff": "the stance phase reached its time limit without take-off",
     "no_landing": "the flight phase reached its time limit without landing",
     "takeoff_at_touchdown": "the stance foot leaves the ground at touchdown (negative normal force or penetration rate)",
+    "landing_at_takeoff": "the swing foot is not above the ground at take-off (a landing at once)",
+    "bad_state": "the initial state has the wrong size or non-finite entries",
     "excessive_penetration": "the stance foot sank deeper than StepOptions.max_penetration",
     "fell": "the CoM dropped below StepOptions.min_com_height",
     "phase_out_of_range": "the phase variable left StepOptions.phase_range (the posture would be extrapolated far)",
     "integration_failure": "the integrator failed",
 }
 MIN_PHASE_DURATION = 1e-6  # s; a phase shorter than this is a failed touchdown, not a step
+TOUCHDOWN_TOLERANCE = 1e-12  # relative round-off of the take-off guard at a touchdown state
+# exceptions that a map, guard or integrator raises at a state where it is undefined; they
+# become failed steps (GrazingError is a ValueError; solve_ivp raises RuntimeError)
+ERRORS_AS_FAILURES = (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError)
+# stance-phase integrator when StepOptions.ssp_method is None: fastest at equal accuracy in
+# scripts/bench.py (compliant: LSODA; rigid: DOP853)
+DEFAULT_SSP_METHOD = {"compliant": "LSODA", "rigid": "DOP853"}
 GUARD_MASK = 1e-7  # s; guards are not armed before this time into a phase (round-off at the start)
 TOUCHDOWN_GRID = 41  # samples of the phase range scanned for the touchdown posture
 SAMPLES_PER_PHASE = 200  # GAIT_FORMAT.md: >= 200 samples per phase
@@ -62,7 +71,7 @@ class StepOptions:
 
     rtol: float = 1e-8
     atol: float = 1e-10
-    ssp_method: str = "LSODA"  # fastest at equal accuracy on both grounds (scripts/bench.py); Radau is slower here
+    ssp_method: str | None = None  # None: DEFAULT_SSP_METHOD of the ground kind
     flight_method: str = "DOP853"
     t_max_ssp: float = 1.0  # s
     t_max_flight: float = 1.0  # s
@@ -72,7 +81,7 @@ class StepOptions:
 
     def __post_init__(self):
         for name in ("ssp_method", "flight_method"):
-            if getattr(self, name) not in METHODS:
+            if getattr(self, name) not in METHODS and not (name == "ssp_method" and self.ssp_method is None):
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: {', '.join(METHODS)}")
         if not (0 < self.rtol < 1 and self.atol > 0):
             raise ValueError("rtol must be in (0, 1) and atol > 0")
@@ -153,6 +162,7 @@ class HybridRunner:
             self.ssp = stance_cls(robot, self.vc_ssp, stance=1)
         self.flight = Flight(robot, self.vc_flight, stance=1)
         self.mass = robot.mass
+        self.ssp_method = options.ssp_method or DEFAULT_SSP_METHOD[ground.kind]
 
     # ------------------------------------------------------------- transitions
     def takeoff_map(self, z_s) -> np.ndarray:
@@ -186,6 +196,9 @@ class HybridRunner:
         """
         from scipy.optimize import brentq
 
+        if self.kind != "compliant":
+            raise ValueError("touchdown_state is for compliant ground; on rigid ground z_s+ = [xi, kappa(xi) xdot] "
+                             "(see RigidStance.kappa)")
         vc, m = self.vc_ssp, self.mass
         R = rotation(theta)
 
@@ -257,23 +270,50 @@ class HybridRunner:
                          dense_output=True, events=events, **kwargs)
 
     def step(self, z_ssp_plus, variational: bool = False) -> StepResult:
-        """One hybrid step from z_s+ (see the module docstring)."""
-        opts = self.options
-        z0 = np.asarray(z_ssp_plus, dtype=float)
+        """One hybrid step from z_s+ (see the module docstring); never raises."""
+        z0 = np.asarray(z_ssp_plus, dtype=float).ravel()
         res = StepResult(False, "", "", z_ssp_plus=z0)
+        if z0.shape != (self.ssp.dim,) or not np.all(np.isfinite(z0)):
+            self._fail(res, "bad_state", f"{STATUS['bad_state']}: expected {self.ssp.dim} finite values, "
+                                         f"got {z0.size}")
+            return res
+        try:
+            self._step(res, z0, variational)
+        except ERRORS_AS_FAILURES as exc:  # a map or guard undefined at a visited state
+            self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {type(exc).__name__}: {exc}")
+        return res
+
+    def _start_checks(self, phase, z0) -> str | None:
+        """Failure conditions already true at a phase start (the events only see crossings)."""
+        opts = self.options
+        lo, hi = opts.phase_range
+        if not lo <= phase.constraint.phase(z0[0]) <= hi:
+            return "phase_out_of_range"
+        if phase.com_height(z0) < opts.min_com_height:
+            return "fell"
+        if isinstance(phase, CompliantStance) and phase.contact(z0).deformation[1] > opts.max_penetration:
+            return "excessive_penetration"
+        return None
+
+    def _step(self, res: StepResult, z0, variational: bool) -> None:
+        opts = self.options
         # --- single support, until take-off
-        if self.ssp.takeoff_guard(z0) < 0.0 or self._leaving_at_touchdown(z0):
+        failure = self._start_checks(self.ssp, z0)
+        if failure:
+            self._fail(res, failure)
+            return
+        if self.ssp.takeoff_guard(z0) < -self._guard_tolerance() or self._leaving_at_touchdown(z0):
             self._fail(res, "takeoff_at_touchdown")
-            return res
+            return
         events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
-        sol = self._run(res, self.ssp, z0, opts.t_max_ssp, opts.ssp_method, variational, events, names, "no_takeoff")
+        sol = self._run(res, self.ssp, z0, opts.t_max_ssp, self.ssp_method, variational, events, names, "no_takeoff")
         if sol is None:
-            return res
+            return
         y_end = sol.y_events[0][0]
         res.t_ssp, res.sol_ssp = float(sol.t_events[0][0]), sol.sol
         if res.t_ssp < MIN_PHASE_DURATION:
             self._fail(res, "takeoff_at_touchdown")
-            return res
+            return
         n = self.ssp.dim
         res.z_ssp_minus = y_end[:n]
         res.z_flight_plus = self.takeoff_map(res.z_ssp_minus)
@@ -281,25 +321,38 @@ class HybridRunner:
             res.phi_ssp = y_end[n:].reshape(n, n)
             res.salt_takeoff = self.saltation_takeoff(res.z_ssp_minus)
         # --- flight, until landing
+        failure = self._start_checks(self.flight, res.z_flight_plus)
+        if failure:
+            self._fail(res, failure)
+            return
+        if self.flight.landing_guard(res.z_flight_plus) <= 0.0:
+            self._fail(res, "landing_at_takeoff")
+            return
         events, names = self._guards(self.flight, self.flight.landing_guard)
         sol = self._run(res, self.flight, res.z_flight_plus, opts.t_max_flight, opts.flight_method,
                         variational, events, names, "no_landing")
         if sol is None:
-            return res
+            return
         y_end = sol.y_events[0][0]
         res.t_flight, res.sol_flight = float(sol.t_events[0][0]), sol.sol
+        if res.t_flight < MIN_PHASE_DURATION:
+            self._fail(res, "landing_at_takeoff")
+            return
         res.z_flight_minus = y_end[:6]
         res.z_next, res.step_length = self.landing_map(res.z_flight_minus)
         if variational:
             res.phi_flight = y_end[6:].reshape(6, 6)
             res.salt_landing = self.saltation_landing(res.z_flight_minus)
         res.success, res.status, res.message = True, "ok", STATUS["ok"]
-        return res
+
+    def _guard_tolerance(self) -> float:
+        """Round-off allowance of the take-off guard at touchdown (m or N)."""
+        return TOUCHDOWN_TOLERANCE * (1.0 if self.kind == "compliant" else self.mass * 9.81)
 
     def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status):
         try:
             sol = self.integrate_phase(phase, z0, t_max, method, variational, events)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        except ERRORS_AS_FAILURES as exc:
             return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {exc}")
         res.nfev += sol.nfev
         res.njev += sol.njev

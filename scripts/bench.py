@@ -74,7 +74,7 @@ def bench_case(robot, name: str, repeats: int, ssp_method: str) -> dict:
     lam_v = np.sort_complex(fl.multipliers[:n])
     lam_f = np.sort_complex(fd.multipliers[:n])
     return {
-        "case": name, "ssp_method": ssp_method, "rhs_evaluations": res.nfev,
+        "case": name, "ssp_method": run.ssp_method, "rhs_evaluations": res.nfev,
         "step_ms": 1e3 * t_step, "monodromy_ms": 1e3 * t_mono, "fd_poincare_ms": 1e3 * t_fd,
         "fd_over_monodromy": t_fd / t_mono, "max_abs_variational": fl.max_abs, "max_abs_fd": fd.max_abs,
         "multiplier_gap": float(np.abs(lam_v - lam_f).max()) if n else float("nan"),
@@ -102,14 +102,13 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the numbers to this file")
     args = parser.parse_args(argv)
     robot = FiveLinkRobot()
-    default = StepOptions().ssp_method
-    rows = [bench_case(robot, name, args.repeats, default) for name in CASES]
-    print(f"one step and its monodromy at rtol {RTOL:g} (SSP {default}, flight {StepOptions().flight_method}); "
-          f"median of {args.repeats}")
-    print(f"{'case':<10}{'RHS evals':>10}{'step ms':>9}{'monodromy ms':>14}{'FD Jacobian ms':>16}{'FD/mono':>9}"
+    rows = [bench_case(robot, name, args.repeats, None) for name in CASES]
+    print(f"one step and its monodromy at rtol {RTOL:g} (SSP: default integrator per ground, flight "
+          f"{StepOptions().flight_method}); median of {args.repeats}")
+    print(f"{'case':<10}{'SSP':>7}{'RHS evals':>10}{'step ms':>9}{'monodromy ms':>14}{'FD Jacobian ms':>16}{'FD/mono':>9}"
           f"{'max|L| var':>12}{'max|L| FD':>11}{'gap':>9}")
     for r in rows:
-        print(f"{r['case']:<10}{r['rhs_evaluations']:>10}{r['step_ms']:>9.1f}{r['monodromy_ms']:>14.1f}"
+        print(f"{r['case']:<10}{r['ssp_method']:>7}{r['rhs_evaluations']:>10}{r['step_ms']:>9.1f}{r['monodromy_ms']:>14.1f}"
               f"{r['fd_poincare_ms']:>16.1f}{r['fd_over_monodromy']:>9.2f}{r['max_abs_variational']:>12.6f}"
               f"{r['max_abs_fd']:>11.6f}{r['multiplier_gap']:>9.1e}")
     wp = [row for name in CASES for row in work_precision(robot, name, max(3, args.repeats // 2))]

@@ -61,3 +61,34 @@ def test_truncated_urdf_from_the_cli(tmp_path):
     assert out.returncode == EXIT_USAGE
     assert out.stderr.startswith("hzd-pin: error: malformed URDF cut.urdf")
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_ground_fit_refuses_bad_outputs_before_writing_anything(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    out = run("ground", "fit", "-o", str(tmp_path / "y.toml"), "--plot", str(blocker))
+    assert out.returncode == EXIT_USAGE and "not a directory" in out.stderr
+    assert not (tmp_path / "y.toml").exists()
+    out = run("ground", "fit", "-o", str(tmp_path / "missing" / "x.toml"))
+    assert out.returncode == EXIT_USAGE and "does not exist" in out.stderr
+    assert not (tmp_path / "missing").exists()
+    out = run("ground", "fit", "--source", "rigid", "-o", str(tmp_path / "r.toml"))
+    assert out.returncode == EXIT_USAGE and "only a compliant ground" in out.stderr
+
+
+def test_ground_fit_default_output_is_only_for_the_packaged_source(tmp_path):
+    other = tmp_path / "soil.toml"
+    from hzd_pin.ground import load_ground, save_ground_toml
+
+    save_ground_toml(load_ground("peat_silva"), other)
+    out = run("ground", "fit", "--source", str(other))
+    assert out.returncode == EXIT_USAGE and "give -o/--output" in out.stderr
+
+
+def test_ground_fit_writes_readable_files(tmp_path):
+    out = run("ground", "fit", "-o", str(tmp_path / "fit.toml"), "--plot", str(tmp_path / "plots"))
+    assert out.returncode == 0, out.stderr
+    toml = tmp_path / "fit.toml"
+    assert toml.stat().st_mode & 0o044  # group/other readable (subject to the umask)
+    assert (tmp_path / "plots" / "drop_fit.png").stat().st_size > 1000
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp files left

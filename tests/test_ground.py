@@ -411,6 +411,7 @@ def test_save_load_round_trip(tmp_path, ground):
         "bounds": [1.0, 2.0],
         "drop": {"mass": 15.04, "note": "nested table"},
     }
+    (tmp_path / "sub").mkdir()  # the directory must exist: nothing is created behind the user's back
     path = save_ground_toml(ground, tmp_path / "sub" / f"{ground.name}.toml", provenance=provenance,
                             comment="written by a test\nsecond line")
     back = load_ground(path)

@@ -199,3 +199,57 @@ def test_no_event_at_the_phase_start(stepped):
 def test_bad_options():
     with pytest.raises(ValueError, match="unknown ssp_method 'Euler'; valid: Radau"):
         StepOptions(ssp_method="Euler")
+
+
+def test_step_never_raises(robot, guess):
+    run = make_runner(robot, guess, "peat")
+    res = run.step(np.zeros(5))
+    assert not res.success and res.status == "bad_state"
+    res = run.step(np.full(6, np.nan))
+    assert res.status == "bad_state"
+    rigid = make_runner(robot, guess, "rigid")
+    res = rigid.step(np.array([5.0, 10.0]))  # far beyond the leg's reach
+    assert not res.success and res.status in ("phase_out_of_range", "integration_failure")
+    with pytest.raises(ValueError, match="compliant ground"):
+        rigid.touchdown_state(0.1, 2.0, -0.4)
+
+
+def test_swing_foot_below_ground_at_takeoff_is_not_a_landing(robot, guess):
+    alpha_flight = guess.alpha_flight.copy()
+    alpha_flight[1, :2] = -guess.theta  # swing thigh vertical
+    alpha_flight[3, :2] = 0.0  # swing knee straight: the swing foot is as low as the stance foot
+    run = HybridRunner(robot, guess.alpha_ssp, alpha_flight, guess.xi_ssp, guess.xi_flight, load_ground("peat"),
+                       StepOptions())
+    res = run.step(start_state(run, guess))
+    assert not res.success and res.status == "landing_at_takeoff"
+
+
+@pytest.mark.parametrize("theta", np.linspace(-0.2, 0.3, 11))
+def test_touchdown_states_are_not_rejected_by_round_off(robot, guess, theta):
+    run = make_runner(robot, guess, "peat")
+    res = run.step(run.touchdown_state(theta, guess.xdot, guess.zdot))
+    assert res.status != "takeoff_at_touchdown"
+
+
+def test_failures_true_at_the_start_are_caught(robot, guess):
+    run = make_runner(robot, guess, "peat")
+    z0 = start_state(run, guess)
+    deep = z0.copy()
+    deep[1] -= 0.2  # 20 cm in the ground from the start
+    assert run.step(deep).status == "excessive_penetration"
+    far = z0.copy()
+    far[0] += 10.0
+    assert run.step(far).status == "phase_out_of_range"
+
+
+def test_sampled_accelerations_are_the_derivative_of_the_sampled_velocities(stepped):
+    """a from the full-order solve equals d v / dt of the integrated trajectory (not a
+    tautology: v comes from the zero-dynamics state, a from the equations of motion)."""
+    run, _, res = stepped
+    n = run.ssp.dim
+    for phase, sol, duration, dim in ((run.ssp, res.sol_ssp, res.t_ssp, n), (run.flight, res.sol_flight, res.t_flight, 6)):
+        for t in np.linspace(0.2, 0.8, 4) * duration:
+            h = 1e-6
+            fs = phase.full_state(sol(t)[:dim])
+            dv = (phase.full_state(sol(t + h)[:dim]).v - phase.full_state(sol(t - h)[:dim]).v) / (2 * h)
+            assert np.abs(fs.a - dv).max() < 1e-4 * max(1.0, np.abs(fs.a).max())
