@@ -1,10 +1,12 @@
 """Heuristic running gaits to start from: postures by hand, not by optimization.
 
-:func:`heuristic_gait` builds Bézier coefficients by linear interpolation between four
-hand-chosen postures of a running stride (touchdown, take-off, landing), scaled by the
-requested speed, and the matching initial zero-dynamics state (stance foot exactly at the
-touchdown point).  The result is a physically sensible, *non-periodic* step: what the
-optimizer (and the tests of the hybrid machinery) start from.
+:func:`heuristic_gait` builds the Bézier coefficients of both phases from three
+hand-chosen boundary postures of a running stride -- touchdown (TD), take-off (TO) and
+landing (LD, which is the touchdown posture with the legs relabelled, eq. 10) -- by linear
+interpolation plus a mid-phase knee bend, so that the joint angles are continuous through
+both transitions (the position part of hybrid invariance holds by construction; the rates
+do not).  The result is a physically sensible, *non-periodic* step: what the optimizer's
+cold start (and the tests of the hybrid machinery) begin from.
 
 Posture angles (rad) follow the package conventions: thigh absolute angle
 ``theta_HAT + theta_H`` > 0 points the thigh backward, knee flexion > 0.
@@ -16,18 +18,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["HeuristicGait", "heuristic_gait"]
+__all__ = ["HeuristicGait", "heuristic_gait", "REFERENCE_SPEED"]
 
 TORSO_PITCH = 0.1  # rad, slight forward lean of running
-STANCE_THIGH = (-0.35, 0.35)  # absolute stance-thigh angle at touchdown / take-off
-SWING_THIGH = (0.40, -0.10, -0.45)  # swing thigh at touchdown, take-off, landing
-STANCE_KNEE = (0.15, 0.35, 0.60)  # stance knee at touchdown, take-off, end of flight
-SWING_KNEE = (0.80, 1.30, 0.20)  # swing knee at touchdown, take-off, landing
-MID_STANCE_FLEXION = 0.25  # extra stance-knee flexion in mid stance (the leg spring)
+# absolute thigh angles and knee angles, [stance, swing], at touchdown and take-off
+THIGH_TD, KNEE_TD = (-0.35, 0.40), (0.15, 0.80)
+THIGH_TO, KNEE_TO = (0.35, -0.10), (0.35, 1.30)
+STANCE_FLEXION = 0.25  # extra stance-knee flexion in mid stance (the leg spring)
+SWING_FOLD = 0.3  # extra knee flexion of the old stance leg as it starts to swing in flight
 SSP_SPAN = (-0.12, 0.14)  # m, x_CM relative to the stance foot at touchdown / take-off
-FLIGHT_END = 0.40  # m, x_CM relative to the old stance foot at landing
+FLIGHT_END = 0.40  # m, x_CM relative to the old stance foot at landing (at REFERENCE_SPEED)
 TOUCHDOWN_SINK = 0.2  # downward CoM speed at touchdown per m/s of running speed
 REFERENCE_SPEED = 2.0  # m/s, the speed the postures above were drawn for
+SWAP = [1, 0, 3, 2]  # relabelling R of eq. (10) on q_b = [H_st, H_sw, K_st, K_sw]
 
 
 @dataclass(frozen=True)
@@ -43,29 +46,29 @@ class HeuristicGait:
     zdot: float  # m/s
 
 
-def _line(a, b, n=7):
-    return np.linspace(a, b, n)
+def _posture(thighs, knees, theta: float) -> np.ndarray:
+    """q_b = [H_st, H_sw, K_st, K_sw] from absolute thigh angles and knees."""
+    return np.array([thighs[0] - theta, thighs[1] - theta, knees[0], knees[1]])
+
+
+def _bump(n: int = 7) -> np.ndarray:
+    """Bezier coefficients of a bump that is 0 at both ends and ~1 in the middle."""
+    return np.sin(np.linspace(0.0, np.pi, n)) * 1.3
 
 
 def heuristic_gait(speed: float = REFERENCE_SPEED) -> HeuristicGait:
-    """A hand-made running step at ``speed`` (m/s); stride lengths scale with speed."""
+    """A hand-made running step at ``speed`` (m/s); the flight length scales with speed."""
     if not 0.5 <= speed <= 5.0:
         raise ValueError(f"speed must be in [0.5, 5] m/s, got {speed}")
     th = TORSO_PITCH
+    td = _posture(THIGH_TD, KNEE_TD, th)
+    to = _posture(THIGH_TO, KNEE_TO, th)
+    ld = td[SWAP]  # landing posture of the flight's legs: the touchdown posture relabelled
+    alpha_ssp = np.linspace(td, to, 7).T
+    alpha_ssp[2] += STANCE_FLEXION * _bump()
+    alpha_flight = np.linspace(to, ld, 7).T
+    alpha_flight[2] += SWING_FOLD * _bump()  # the old stance leg folds as it starts to swing
     k = speed / REFERENCE_SPEED
-    alpha_ssp = np.array([
-        _line(STANCE_THIGH[0] - th, STANCE_THIGH[1] - th),
-        _line(SWING_THIGH[0] - th, SWING_THIGH[1] - th),
-        _line(STANCE_KNEE[0], STANCE_KNEE[1]),
-        _line(SWING_KNEE[0], SWING_KNEE[1]),
-    ])
-    alpha_ssp[2, 2:5] += MID_STANCE_FLEXION
-    alpha_flight = np.array([
-        _line(STANCE_THIGH[1] - th, STANCE_THIGH[1] + 0.1 - th),
-        _line(SWING_THIGH[1] - th, SWING_THIGH[2] - th),
-        _line(STANCE_KNEE[1], STANCE_KNEE[2]),
-        _line(SWING_KNEE[1], SWING_KNEE[2]),
-    ])
     xi_ssp = (SSP_SPAN[0], SSP_SPAN[1])
     xi_flight = (SSP_SPAN[1], SSP_SPAN[1] + k * (FLIGHT_END - SSP_SPAN[1]))
     return HeuristicGait(alpha_ssp, alpha_flight, xi_ssp, xi_flight, th, speed, -TOUCHDOWN_SINK * speed)

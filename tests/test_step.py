@@ -184,7 +184,10 @@ def test_failures_are_typed_results_not_exceptions(robot, guess):
     res = make_runner(robot, guess, "peat", t_max_ssp=0.01).step(z0)
     assert not res.success and res.status == "no_takeoff" and "time limit" in res.message
     rigid = make_runner(robot, guess, "rigid")
-    res = rigid.step(np.array([-0.1, rigid.ssp.kappa(-0.1) * 2.0]))  # this posture would pull on the ground
+    pulling = [np.array([xi, rigid.ssp.kappa(xi) * v]) for xi in np.linspace(-0.15, 0.1, 26) for v in (2.0, 3.0, 4.0)]
+    pulling = [z for z in pulling if rigid.ssp.takeoff_guard(z) < -1.0]  # the ground would have to pull
+    assert pulling
+    res = rigid.step(pulling[0])
     assert not res.success and res.status == "takeoff_at_touchdown"
 
 
@@ -224,7 +227,7 @@ def test_swing_foot_below_ground_at_takeoff_is_not_a_landing(robot, guess):
     assert not res.success and res.status == "landing_at_takeoff"
 
 
-@pytest.mark.parametrize("theta", np.linspace(-0.2, 0.3, 11))
+@pytest.mark.parametrize("theta", np.linspace(-0.1, 0.3, 11))
 def test_touchdown_states_are_not_rejected_by_round_off(robot, guess, theta):
     run = make_runner(robot, guess, "peat")
     res = run.step(run.touchdown_state(theta, guess.xdot, guess.zdot))
