@@ -1,0 +1,489 @@
+"""Gait optimization: the problem of eq. (24) by multiple shooting, solved with trust-constr.
+
+``min CoT(x_opt)  s.t.  g(x_opt) = 0,  h(x_opt) >= 0``  with the decision vector of eq. (18)
+(:class:`hzd_pin.shooting.ShootingLayout`).  Each evaluation integrates the two phases as
+separate shooting segments (:class:`Segment`), each from its own initial state for its own
+duration.  Written here with the convention ``h >= 0`` (the paper writes ``h < 0``).
+
+Equalities ``g``:
+
+* ``g1`` continuity through take-off and landing (incl. periodicity) -- see
+  :mod:`hzd_pin.shooting`;
+* hybrid invariance: the post-transition joint angles and rates lie on the next phase's
+  zero-dynamics manifold (``q_b`` and ``qdot_b`` continuous at take-off; relabelled at
+  landing; on rigid ground, the post-impact rates of the 7-DoF impact);
+* ``g2`` speed, ``g3`` take-off guard, ``g4`` landing guard (eqs. 19-20).
+
+Inequalities ``h`` at every sample of both segments (eqs. 21-22): ``F_1z >= 0``, friction
+cone ``mu F_1z - |F_1x| >= 0``, stance foot not above the ground in the SSP (compliant), swing
+foot clear, knees not hyperextended, both feet clear in flight; on rigid ground the landing
+impulse pushes and lies in the friction cone; on compliant ground the foot moves into the
+ground at touchdown.
+
+Derivatives are forward differences that exploit the shooting structure: a variable of the
+SSP block (alpha_s, z_s+, t_s) re-integrates only the SSP segment, one of the flight block
+only the flight segment (``x(z_f+)`` enters both phase normalisations, so it re-runs both).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import BFGS, NonlinearConstraint, minimize
+
+from .posture import SWING_TERMS
+from .robot import GRAVITY
+from .shooting import N_ALPHA, ShootingLayout
+from .step import HybridRunner, StepOptions
+from .transitions import inelastic_impact
+
+__all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "METHODS"]
+
+CONSTRAINT_SAMPLES = 30  # samples per phase of the path constraints h1..h10
+WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
+FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
+FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
+FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
+RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
+
+
+@dataclass(frozen=True)
+class OptimizationOptions:
+    """Solver settings (defaults in one place)."""
+
+    method: str = "trust-constr"
+    max_iterations: int = 300
+    tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
+    constraint_tolerance: float = 1e-6  # accept a point whose scaled max violation is below this
+    step: StepOptions = field(default_factory=lambda: StepOptions(rtol=1e-9, atol=1e-11))
+    verbose: int = 0
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One phase integrated for a fixed duration, with everything the problem needs of it."""
+
+    ok: bool
+    message: str
+    z_end: np.ndarray | None = None
+    samples: np.ndarray | None = None  # path-constraint values (scaled, >= 0 feasible)
+    positive_work: float = 0.0
+    negative_work: float = 0.0
+    sol: object = None
+
+
+def _gauss_legendre_times(duration: float):
+    nodes, weights = np.polynomial.legendre.leggauss(WORK_POINTS)
+    edges = np.linspace(0.0, duration, WORK_PANELS + 1)
+    half = 0.5 * np.diff(edges)
+    times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
+    return times, (half[:, None] * weights).ravel()
+
+
+class GaitProblem:
+    """Eq. (24) for one robot, ground and target speed (objective, constraints, derivatives).
+
+    Parameters
+    ----------
+    robot : FiveLinkRobot
+    ground : CompliantGround | RigidGround
+    speed : float
+        Target average speed, m/s.
+    options : OptimizationOptions
+    """
+
+    def __init__(self, robot, ground, speed: float, options: OptimizationOptions = OptimizationOptions()):
+        if not 0.3 <= speed <= 6.0:
+            raise ValueError(f"speed must be in [0.3, 6] m/s, got {speed}")
+        self.robot, self.ground, self.speed, self.options = robot, ground, float(speed), options
+        self.kind = ground.kind
+        self.layout = ShootingLayout(2 if self.kind == "rigid" else 6)
+        self.mass = robot.mass
+        self._cache: dict = {}
+        self.evaluations = 0
+        m = self.mass
+        L = self.layout
+        # variable scales (typical sizes) and constraint scales
+        self.x_scale = np.ones(L.size)
+        self.x_scale[:2 * N_ALPHA] = 0.1  # rad
+        self.x_scale[L.z_ssp] = [0.05, 20.0] if self.kind == "rigid" else [0.05, 0.05, 0.05, m * 0.2, m * 0.2, 0.5]
+        self.x_scale[L.z_flight] = [0.05, 0.05, 0.05, 0.2, 0.2, 0.5]
+        self.x_scale[[L.t_ssp, L.t_flight]] = 0.05
+
+    # ------------------------------------------------------------- structure
+    def normalisation(self, x):
+        L = self.layout
+        x_to = x[L.z_flight][0]
+        return (float(x[L.z_ssp][0]), float(x_to)), (float(x_to), float(x_to + x[L.z_flight][3] * x[L.t_flight]))
+
+    def runner(self, x) -> HybridRunner:
+        L = self.layout
+        xi_s, xi_f = self.normalisation(x)
+        return HybridRunner(self.robot, x[L.alpha_ssp].reshape(4, 7), x[L.alpha_flight].reshape(4, 7),
+                            xi_s, xi_f, self.ground, self.options.step)
+
+    def blocks(self):
+        """Indices of the variables that move only the SSP, only the flight, or both."""
+        L = self.layout
+        idx = np.arange(L.size)
+        ssp = np.r_[idx[L.alpha_ssp], idx[L.z_ssp], L.t_ssp]
+        flight = np.r_[idx[L.alpha_flight], idx[L.z_flight][1:], L.t_flight]
+        both = np.array([idx[L.z_flight][0]])
+        return ssp, flight, both
+
+    # -------------------------------------------------------------- segments
+    def _segment(self, run: HybridRunner, which: str, z0, duration: float) -> Segment:
+        phase = run.ssp if which == "ssp" else run.flight
+        method = run.ssp_method if which == "ssp" else self.options.step.flight_method
+        if not duration > 0.0:
+            return Segment(False, "non-positive phase duration")
+        try:
+            sol = run.integrate_phase(phase, np.asarray(z0, float), duration, method, False)
+            if sol.status != 0:
+                return Segment(False, sol.message)
+            times = np.linspace(0.0, duration, CONSTRAINT_SAMPLES)
+            states = sol.sol(times).T
+            samples = np.concatenate([self._path_constraints(run, which, z) for z in states])
+            t_w, w = _gauss_legendre_times(duration)
+            P = np.array([self._joint_power(phase, sol.sol(t)) for t in t_w])
+            return Segment(True, "ok", sol.y[:, -1], samples, float(w @ np.maximum(P, 0.0).sum(axis=1)),
+                           float(w @ np.minimum(P, 0.0).sum(axis=1)), sol)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            return Segment(False, str(exc))
+
+    def _joint_power(self, phase, z) -> np.ndarray:
+        fs = phase.full_state(z[:phase.dim])
+        return fs.tau * self.robot.qb_sign(1) * fs.v[self.robot.qb_index(1)]
+
+    def _path_constraints(self, run: HybridRunner, which: str, z) -> list:
+        """h at one sample, scaled to O(1), feasible when >= 0 (eqs. 21-22)."""
+        weight = self.mass * GRAVITY
+        if which == "ssp":
+            vc = run.vc_ssp
+            if self.kind == "compliant":
+                c = run.ssp.contact(z)
+                fx, fz = c.force
+                stance_z = -c.deformation[1]
+                x, zc, theta = z[0], z[1], z[2]
+            else:
+                fx, fz = run.ssp.contact_force(z)
+                stance_z = 0.0
+                x = z[0]
+                theta, zc = run.ssp.geometry(x)[:2]
+            rx, rz = run.ssp.posture.terms(vc.phase(x), SWING_TERMS)
+            swing_z = zc - np.sin(theta) * rx + np.cos(theta) * rz
+            q_b = vc.reference(x)[0]
+            return [fz / weight, (self.ground.mu * fz - abs(fx)) / weight, -stance_z / 0.01,
+                    (swing_z - FOOT_CLEARANCE) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
+        stance_foot, swing_foot = run.flight.foot_positions(z)
+        q_b = run.vc_flight.reference(z[0])[0]
+        return [q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01 + 1e-9, (swing_foot[1] - FOOT_CLEARANCE) / 0.01]
+
+    # ------------------------------------------------------------ evaluation
+    def evaluate(self, x, segments=None) -> dict:
+        """Objective, equalities, inequalities (all scaled) at x; cached by x."""
+        x = np.asarray(x, dtype=float)
+        key = x.tobytes()
+        if segments is None and key in self._cache:
+            return self._cache[key]
+        self.evaluations += 1
+        L = self.layout
+        try:
+            run = self.runner(x)
+        except ValueError as exc:
+            return self._failed(str(exc))
+        if segments is None:
+            seg_s = self._segment(run, "ssp", x[L.z_ssp], x[L.t_ssp])
+            seg_f = self._segment(run, "flight", x[L.z_flight], x[L.t_flight])
+        else:
+            seg_s, seg_f = segments(run)
+        out = self._assemble(run, x, seg_s, seg_f)
+        out["segments"] = (seg_s, seg_f)
+        if segments is None:
+            self._cache = {key: out}
+        return out
+
+    def _failed(self, message: str) -> dict:
+        n_eq, n_in = self.sizes
+        return {"ok": False, "message": message, "cot": FAILED_PENALTY, "eq": np.full(n_eq, FAILED_PENALTY),
+                "ineq": np.full(n_in, -FAILED_PENALTY), "segments": None}
+
+    @property
+    def sizes(self):
+        n_s = self.layout.n_ssp
+        n_eq = 6 + n_s + 3 + 16
+        n_path = CONSTRAINT_SAMPLES * (6 + 4)
+        n_in = n_path + (2 if self.kind == "rigid" else 1)
+        return n_eq, n_in
+
+    def _assemble(self, run: HybridRunner, x, seg_s: Segment, seg_f: Segment) -> dict:
+        if not (seg_s.ok and seg_f.ok):
+            return self._failed(seg_s.message if not seg_s.ok else seg_f.message)
+        L, m = self.layout, self.mass
+        z_s, z_f = x[L.z_ssp], x[L.z_flight]
+        t_s, t_f = x[L.t_ssp], x[L.t_flight]
+        try:
+            z_f_plus = run.takeoff_map(seg_s.z_end)
+            z_next, step_length = run.landing_map(seg_f.z_end)
+            invariance, impact = self._invariance(run, seg_s.z_end, z_f, seg_f.z_end, z_s)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            return self._failed(str(exc))
+        sc_f = self.x_scale[L.z_flight]
+        sc_s = self.x_scale[L.z_ssp]
+        guard_scale = 0.001 if self.kind == "compliant" and run.ssp._guard.__name__ == "_penetration_guard" else m * GRAVITY
+        eq = np.concatenate([
+            (z_f_plus - z_f) / sc_f,
+            (z_next - z_s) / sc_s,
+            [(self.speed - step_length / (t_s + t_f)) / 0.01],
+            [run.ssp.takeoff_guard(seg_s.z_end) / guard_scale],
+            [run.flight.landing_guard(seg_f.z_end) / 0.001],
+            invariance,
+        ])
+        ineq = np.concatenate([seg_s.samples, seg_f.samples, impact])
+        positive = seg_s.positive_work + seg_f.positive_work
+        cot = positive / (m * GRAVITY * max(step_length, 1e-3))
+        return {"ok": True, "message": "ok", "cot": cot, "eq": eq, "ineq": ineq, "step_length": step_length,
+                "positive_work": positive, "negative_work": seg_s.negative_work + seg_f.negative_work}
+
+    def _invariance(self, run: HybridRunner, z_s_end, z_f0, z_f_end, z_s0):
+        """Hybrid invariance residuals (16, scaled) and the impact/touchdown inequalities."""
+        vc_s, vc_f = run.vc_ssp, run.vc_flight
+        swap = [1, 0, 3, 2]  # relabelling R of eq. (10) on q_b
+        # take-off: q_b and dq_b/dt continuous
+        x_s, xd_s = self._x_and_rate(run, z_s_end)
+        qs, dqs, _ = vc_s.reference(x_s)
+        qf, dqf, _ = vc_f.reference(z_f0[0])
+        res = [(qf - qs) / 0.01, (dqf * z_f0[3] - dqs * xd_s) / 0.1]
+        # landing
+        qf1, dqf1, _ = vc_f.reference(z_f_end[0])
+        x_n, xd_n = self._x_and_rate(run, z_s0)
+        qs0, dqs0, _ = vc_s.reference(x_n)
+        res.append((qs0 - qf1[swap]) / 0.01)
+        if self.kind == "compliant":
+            res.append((dqs0 * xd_n - dqf1[swap] * z_f_end[3]) / 0.1)
+            touchdown = run.ssp.contact(z_s0).deformation[3]  # penetration rate at touchdown
+            extra = [touchdown / 0.1]
+        else:
+            fs = run.flight.full_state(z_f_end)
+            v_plus, impulse = inelastic_impact(self.robot, fs.q, fs.v, run.flight.swing_foot)
+            _, qdot = self.robot.to_paper(fs.q, v_plus, stance=2)  # the landing leg is the new stance leg
+            res.append((dqs0 * qdot[0] - qdot[3:]) / 0.1)
+            extra = [impulse[1] / (self.mass * 0.1), (self.ground.mu * impulse[1] - abs(impulse[0])) / (self.mass * 0.1)]
+        return np.concatenate(res), np.array(extra)
+
+    def _x_and_rate(self, run: HybridRunner, z_s):
+        if self.kind == "compliant":
+            return z_s[0], z_s[3] / self.mass
+        return z_s[0], z_s[1] / run.ssp.kappa(z_s[0])
+
+    # ----------------------------------------------------------- derivatives
+    def jacobians(self, x):
+        """Forward-difference gradient of the CoT and Jacobians of eq/ineq, by blocks."""
+        x = np.asarray(x, dtype=float)
+        base = self.evaluate(x)
+        L = self.layout
+        n = L.size
+        n_eq, n_in = len(base["eq"]), len(base["ineq"])
+        g = np.zeros(n)
+        Je, Ji = np.zeros((n_eq, n)), np.zeros((n_in, n))
+        ssp_vars, flight_vars, both = self.blocks()
+        seg_s0, seg_f0 = base["segments"] if base["segments"] else (None, None)
+        for i in range(n):
+            h = FD_RELATIVE_STEP * max(abs(x[i]), self.x_scale[i])
+            xp = x.copy()
+            xp[i] += h
+            if base["ok"] and i in ssp_vars:
+                out = self.evaluate(xp, segments=lambda run, xp=xp: (
+                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp]), seg_f0))
+            elif base["ok"] and i in flight_vars:
+                out = self.evaluate(xp, segments=lambda run, xp=xp: (
+                    seg_s0, self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight])))
+            else:
+                out = self.evaluate(xp, segments=lambda run, xp=xp: (
+                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp]),
+                    self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight])))
+            g[i] = (out["cot"] - base["cot"]) / h
+            Je[:, i] = (out["eq"] - base["eq"]) / h
+            Ji[:, i] = (out["ineq"] - base["ineq"]) / h
+        return g, Je, Ji
+
+
+@dataclass
+class OptimizationResult:
+    """Outcome of :func:`optimize_gait`."""
+
+    success: bool
+    message: str
+    x: np.ndarray
+    cot: float
+    max_violation: float
+    iterations: int
+    evaluations: int
+    wall_time: float
+    worst_constraints: list  # (name, violation) of the most violated
+
+
+METHODS = ("trust-constr", "SLSQP")
+
+
+def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
+    n_s = problem.layout.n_ssp
+    eq = ([f"g1 take-off continuity [{i}]" for i in range(6)] + [f"g1 landing continuity [{i}]" for i in range(n_s)]
+          + ["g2 speed", "g3 take-off guard", "g4 landing guard"]
+          + [f"hybrid invariance take-off q_b[{i}]" for i in range(4)]
+          + [f"hybrid invariance take-off qdot_b[{i}]" for i in range(4)]
+          + [f"hybrid invariance landing q_b[{i}]" for i in range(4)]
+          + [f"hybrid invariance landing qdot_b[{i}]" for i in range(4)])
+    ssp = ["h1 normal force", "h2 friction cone", "h3 stance foot in ground", "h4 swing foot clear",
+           "h5 stance knee", "h6 swing knee"]
+    fl = ["h7 knee 1", "h8 knee 2", "h9 trailing foot clear", "h10 leading foot clear"]
+    ineq = ([f"{n} (SSP sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in ssp]
+            + [f"{n} (flight sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in fl])
+    ineq += (["landing impulse normal", "landing impulse friction cone"] if problem.kind == "rigid"
+             else ["touchdown penetration rate"])
+    return eq, ineq
+
+
+def violations(problem: GaitProblem, x, top: int = 5):
+    """Max scaled violation and the ``top`` most violated constraints at x."""
+    out = problem.evaluate(x)
+    names_eq, names_in = _constraint_names(problem)
+    v = np.concatenate([np.abs(out["eq"]), np.maximum(-out["ineq"], 0.0)])
+    names = names_eq + names_in
+    order = np.argsort(-v)[:top]
+    return float(v.max()), [(names[i], float(v[i])) for i in order if v[i] > 0]
+
+
+def initial_decision_vector(problem: GaitProblem, guess=None) -> np.ndarray:
+    """Cold start: x_opt from the heuristic gait (hzd_pin.initial_guess), consistent with its
+    phase normalisation.
+
+    The touchdown state is put at ``x = xi_ssp[0]`` (compliant: the torso pitch is solved so
+    that the stance foot is exactly at the touchdown point), the SSP is integrated until the
+    CoM reaches ``xi_ssp[1]`` (its end state gives z_f+ and t_s), and the flight lasts until
+    the ballistic CoM reaches ``xi_flight[1]``.  So the joint angles are continuous through
+    both transitions (the heuristic's postures are) and take-off continuity holds; the
+    optimizer's feasibility phase repairs the rest (guards, rates, periodicity).
+    """
+    from scipy.optimize import brentq
+
+    from .initial_guess import heuristic_gait
+    from .posture import rotation
+
+    guess = heuristic_gait(problem.speed) if guess is None else guess
+    run = HybridRunner(problem.robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight,
+                       problem.ground, problem.options.step)
+    x_td, x_to = guess.xi_ssp
+    m = problem.mass
+    if problem.kind == "compliant":
+        P = run.ssp.posture(0.0)
+        theta = brentq(lambda th: x_td + (rotation(th) @ P.rho_stance)[0], -1.0, 1.0)
+        z_s = np.array([x_td, -(rotation(theta) @ P.rho_stance)[1], theta, m * guess.xdot, m * guess.zdot,
+                        P.inertia * 0.0 + P.beta * guess.xdot / run.vc_ssp.span])
+    else:
+        z_s = np.array([x_td, run.ssp.kappa(x_td) * guess.xdot])
+
+    def reach(t, y):
+        return y[0] - x_to
+
+    reach.terminal, reach.direction = True, 1.0
+    sol = run.integrate_phase(run.ssp, z_s, problem.options.step.t_max_ssp, run.ssp_method, False, events=[reach])
+    if not len(sol.t_events[0]):
+        raise ValueError("the heuristic stance phase does not reach its take-off position; give an initial gait")
+    t_s = float(sol.t_events[0][0])
+    z_f = run.takeoff_map(sol.y_events[0][0])
+    t_f = (guess.xi_flight[1] - z_f[0]) / z_f[3]
+    if not t_f > 0.0:
+        raise ValueError("the heuristic flight phase does not move forward; give an initial gait")
+    return problem.layout.pack(guess.alpha_ssp, guess.alpha_flight, z_s, z_f, t_s, t_f)
+
+
+def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None):
+    """Gauss-Newton (scipy ``least_squares``, trust-region reflective) on the violations
+    ``[g; min(h, 0)]`` in scaled variables: the cold-start phase before trust-constr, which
+    converges slowly from far-infeasible points.  Returns the restored x."""
+    from scipy.optimize import least_squares
+
+    S = problem.x_scale
+    L = problem.layout
+    lb = np.full(L.size, -np.inf)
+    lb[[L.t_ssp, L.t_flight]] = 0.02 / S[[L.t_ssp, L.t_flight]]
+    count = {"n": 0}
+
+    def residual(y):
+        out = problem.evaluate(y * S)
+        return np.concatenate([out["eq"], np.minimum(out["ineq"], 0.0)])
+
+    def jacobian(y):
+        _, Je, Ji = problem.jacobians(y * S)
+        active = problem.evaluate(y * S)["ineq"] < 0.0
+        count["n"] += 1
+        if progress is not None:
+            r = residual(y)
+            progress({"iteration": count["n"], "stage": "feasibility", "violation": float(np.abs(r).max()),
+                      "cot": problem.evaluate(y * S)["cot"]})
+        return np.vstack([Je * S, (Ji * S) * active[:, None]])
+
+    y0 = np.maximum(x0 / S, lb + 1e-9)
+    res = least_squares(residual, y0, jac=jacobian, bounds=(lb, np.full(L.size, np.inf)), method="trf",
+                        max_nfev=max_iterations, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    return res.x * S
+
+
+def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult:
+    """Solve eq. (24) from ``x0`` with scipy ``minimize`` (trust-constr or SLSQP).
+
+    The solver works in scaled variables ``y = x / problem.x_scale``.  ``progress(info)``
+    is called once per iteration with a dict (iteration, cot, violation).
+    """
+    opts = problem.options
+    if opts.method not in METHODS:
+        raise ValueError(f"unknown method {opts.method!r}; valid: {', '.join(METHODS)}")
+    S = problem.x_scale
+    L = problem.layout
+    state = {"jac_x": None, "jac": None, "iteration": 0}
+
+    def jac_at(y):
+        if state["jac_x"] is None or not np.array_equal(state["jac_x"], y):
+            g, Je, Ji = problem.jacobians(y * S)
+            state["jac_x"], state["jac"] = y.copy(), (g * S, Je * S, Ji * S)
+        return state["jac"]
+
+    fun = lambda y: problem.evaluate(y * S)["cot"]  # noqa: E731
+    eq = lambda y: problem.evaluate(y * S)["eq"]  # noqa: E731
+    ineq = lambda y: problem.evaluate(y * S)["ineq"]  # noqa: E731
+    lb = np.full(L.size, -np.inf)
+    lb[[L.t_ssp, L.t_flight]] = 0.02 / S[[L.t_ssp, L.t_flight]]
+    from scipy.optimize import Bounds
+
+    bounds = Bounds(lb, np.full(L.size, np.inf))
+    t0 = time.perf_counter()
+
+    def callback(*args):
+        state["iteration"] += 1
+        if progress is not None:
+            y = args[0]
+            out = problem.evaluate(y * S)
+            viol = max(np.abs(out["eq"]).max(), np.maximum(-out["ineq"], 0).max())
+            progress({"iteration": state["iteration"], "cot": out["cot"], "violation": viol,
+                      "time": time.perf_counter() - t0})
+
+    if opts.method == "trust-constr":
+        constraints = [NonlinearConstraint(eq, 0.0, 0.0, jac=lambda y: jac_at(y)[1], hess=BFGS()),
+                       NonlinearConstraint(ineq, 0.0, np.inf, jac=lambda y: jac_at(y)[2], hess=BFGS())]
+        res = minimize(fun, x0 / S, method="trust-constr", jac=lambda y: jac_at(y)[0], hess=BFGS(),
+                       constraints=constraints, bounds=bounds, callback=lambda y, info: callback(y),
+                       options={"maxiter": opts.max_iterations, "gtol": opts.tolerance, "xtol": 1e-10,
+                                "verbose": opts.verbose, "initial_tr_radius": 0.5})
+    else:
+        constraints = [{"type": "eq", "fun": eq, "jac": lambda y: jac_at(y)[1]},
+                       {"type": "ineq", "fun": ineq, "jac": lambda y: jac_at(y)[2]}]
+        res = minimize(fun, x0 / S, method="SLSQP", jac=lambda y: jac_at(y)[0], constraints=constraints,
+                       bounds=bounds, callback=callback, options={"maxiter": opts.max_iterations, "ftol": opts.tolerance})
+    x = res.x * S
+    viol, worst = violations(problem, x)
+    success = viol <= opts.constraint_tolerance and problem.evaluate(x)["ok"]
+    return OptimizationResult(success, res.message, x, problem.evaluate(x)["cot"], viol,
+                              state["iteration"], problem.evaluations, time.perf_counter() - t0, worst)
