@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 from . import __version__
 from .errors import HzdPinError
@@ -91,6 +92,73 @@ def _cmd_ground_fit(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ optimize
+def _ground_for(args):
+    from .ground import load_ground
+
+    if args.ground_file:
+        ground = load_ground(args.ground_file)
+        if ground.kind != args.ground:
+            raise HzdPinError(f"--ground {args.ground} but {args.ground_file} is a {ground.kind} ground")
+        return ground
+    return load_ground("peat" if args.ground == "compliant" else "rigid")
+
+
+def _cmd_optimize(args) -> int:
+    import numpy as np
+
+    from .gait import load_gait, save_gait
+    from .optimization import (GaitProblem, OptimizationOptions, decision_vector_from_gait, gait_from_solution,
+                               initial_decision_vector, optimize_gait, restore_feasibility)
+    from .robot import FiveLinkRobot
+
+    if not 0.3 <= args.speed <= 6.0:
+        raise HzdPinError(f"--speed must be in [0.3, 6] m/s, got {args.speed}")
+    if args.max_floquet is not None and not args.max_floquet > 0:
+        raise HzdPinError(f"--max-floquet must be > 0, got {args.max_floquet}")
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
+    robot = FiveLinkRobot(args.urdf)
+    problem = GaitProblem(robot, _ground_for(args), args.speed,
+                          OptimizationOptions(method=args.method, max_iterations=args.max_iterations,
+                                              max_floquet=args.max_floquet))
+    x0 = decision_vector_from_gait(problem, load_gait(args.init)) if args.init else initial_decision_vector(problem)
+
+    def progress(info):
+        stage = info.get("stage", "optimize")
+        print(f"  [{stage}] iter {info['iteration']:4d}  CoT {info['cot']:.4f}  max violation {info['violation']:.2e}",
+              file=sys.stderr, flush=True)
+
+    print(f"hzd-pin optimize: {problem.kind} ground, {args.speed} m/s, {args.method}"
+          f"{'' if args.max_floquet is None else f', max |Lambda| <= {args.max_floquet}'}", file=sys.stderr)
+    if not args.init:
+        x0 = restore_feasibility(problem, x0, progress=progress)
+    result = optimize_gait(problem, x0, progress=progress)
+    if not result.success and not args.keep_best:
+        worst = "; ".join(f"{name} ({v:.2e})" for name, v in result.worst_constraints)
+        print(f"hzd-pin: error: no feasible gait (max violation {result.max_violation:.2e}): {worst}", file=sys.stderr)
+        return 1
+    gait, step, floquet = gait_from_solution(problem, result.x, result)
+    save_gait(gait, out)
+    print(f"{'wrote' if result.success else 'wrote INFEASIBLE (--keep-best)'} {out}: CoT {gait.cost_of_transport:.4f}, "
+          f"step {gait.step_length:.3f} m, t_ssp {gait.t_ssp:.3f} s, t_flight {gait.t_flight:.3f} s, "
+          f"max |Lambda| {floquet.max_abs:.4f}, {result.iterations} iterations, {result.wall_time:.0f} s")
+    return 0 if result.success else 1
+
+
+def _cmd_check(args) -> int:
+    from .check import check_gait
+
+    report = check_gait(args.gait)
+    if args.json:
+        print(json.dumps(report, indent=2, default=float))
+    else:
+        for line in report["lines"]:
+            print(line)
+    return 0 if report["passed"] else 1
+
+
 # ---------------------------------------------------------------------- parser
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line usage errors."""
@@ -127,6 +195,23 @@ def build_parser() -> argparse.ArgumentParser:
                      help="TOML file to write (default, only for --source peat_silva: the packaged default ground peat.toml)")
     fit.add_argument("--plot", metavar="DIR", default=None, help="also write Figs. 1 and 6 (PNG, PDF) into DIR")
     fit.set_defaults(func=_cmd_ground_fit)
+    opt = sub.add_parser("optimize", help="optimize a stable, energy-efficient running gait (eq. 24)")
+    opt.add_argument("--ground", choices=("rigid", "compliant"), required=True)
+    opt.add_argument("--speed", type=float, required=True, help="average speed, m/s")
+    opt.add_argument("--urdf", default=None, help="URDF of a five-link biped (default: the bundled prototype)")
+    opt.add_argument("--ground-file", default=None, help="TOML ground (default: peat for compliant, rigid)")
+    opt.add_argument("--max-floquet", type=float, default=1.0, help="bound on max |Lambda| (eq. 23); default 1.0")
+    opt.add_argument("--init", default=None, help="warm start from a gait file (another speed or ground)")
+    opt.add_argument("--method", choices=("trust-constr", "SLSQP"), default="trust-constr")
+    opt.add_argument("--max-iterations", type=int, default=300)
+    opt.add_argument("--keep-best", action="store_true", help="on failure, write the best point, marked infeasible")
+    opt.add_argument("-o", "--output", required=True, help="gait file to write (only on success)")
+    opt.set_defaults(func=_cmd_optimize)
+
+    chk = sub.add_parser("check", help="re-simulate a gait file and report periodicity, margins, CoT, multipliers")
+    chk.add_argument("gait", help="gait file (hzd-pin.gait version 1)")
+    chk.add_argument("--json", action="store_true")
+    chk.set_defaults(func=_cmd_check)
     return parser
 
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
+from .floquet import floquet_multipliers, monodromy_from_pieces
 from .posture import SWING_TERMS
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
@@ -46,6 +47,7 @@ WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for
 FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
+FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
@@ -57,6 +59,7 @@ class OptimizationOptions:
     max_iterations: int = 300
     tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
     constraint_tolerance: float = 1e-6  # accept a point whose scaled max violation is below this
+    max_floquet: float | None = None  # h_Lambda (eq. 23): max |Lambda| <= this; None: unconstrained
     step: StepOptions = field(default_factory=lambda: StepOptions(rtol=1e-9, atol=1e-11))
     verbose: int = 0
 
@@ -72,6 +75,7 @@ class Segment:
     positive_work: float = 0.0
     negative_work: float = 0.0
     sol: object = None
+    phi: np.ndarray | None = None  # fundamental matrix over the segment (with the Floquet constraint)
 
 
 def _gauss_legendre_times(duration: float):
@@ -139,17 +143,20 @@ class GaitProblem:
         method = run.ssp_method if which == "ssp" else self.options.step.flight_method
         if not duration > 0.0:
             return Segment(False, "non-positive phase duration")
+        variational = self.options.max_floquet is not None
         try:
-            sol = run.integrate_phase(phase, np.asarray(z0, float), duration, method, False)
+            sol = run.integrate_phase(phase, np.asarray(z0, float), duration, method, variational)
             if sol.status != 0:
                 return Segment(False, sol.message)
+            n = phase.dim
+            phi = sol.y[n:, -1].reshape(n, n) if variational else None
             times = np.linspace(0.0, duration, CONSTRAINT_SAMPLES)
-            states = sol.sol(times).T
+            states = sol.sol(times).T[:, :n]
             samples = np.concatenate([self._path_constraints(run, which, z) for z in states])
             t_w, w = _gauss_legendre_times(duration)
             P = np.array([self._joint_power(phase, sol.sol(t)) for t in t_w])
-            return Segment(True, "ok", sol.y[:, -1], samples, float(w @ np.maximum(P, 0.0).sum(axis=1)),
-                           float(w @ np.minimum(P, 0.0).sum(axis=1)), sol)
+            return Segment(True, "ok", sol.y[:n, -1], samples, float(w @ np.maximum(P, 0.0).sum(axis=1)),
+                           float(w @ np.minimum(P, 0.0).sum(axis=1)), sol, phi)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
 
@@ -215,7 +222,7 @@ class GaitProblem:
         n_s = self.layout.n_ssp
         n_eq = 6 + n_s + 3 + 16
         n_path = CONSTRAINT_SAMPLES * (6 + 4)
-        n_in = n_path + (2 if self.kind == "rigid" else 1)
+        n_in = n_path + (2 if self.kind == "rigid" else 1) + (self.options.max_floquet is not None)
         return n_eq, n_in
 
     def _assemble(self, run: HybridRunner, x, seg_s: Segment, seg_f: Segment) -> dict:
@@ -242,9 +249,19 @@ class GaitProblem:
             invariance,
         ])
         ineq = np.concatenate([seg_s.samples, seg_f.samples, impact])
+        max_abs = np.nan
+        if self.options.max_floquet is not None:
+            try:
+                M = monodromy_from_pieces([run.saltation_landing(seg_f.z_end), seg_s.phi,
+                                           run.saltation_takeoff(seg_s.z_end), seg_f.phi])
+                max_abs = floquet_multipliers(M, run.flight(0.0, seg_f.z_end)).max_abs
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                return self._failed(f"monodromy: {exc}")
+            ineq = np.append(ineq, (self.options.max_floquet - max_abs) / FLOQUET_SCALE)
         positive = seg_s.positive_work + seg_f.positive_work
         cot = positive / (m * GRAVITY * max(step_length, 1e-3))
         return {"ok": True, "message": "ok", "cot": cot, "eq": eq, "ineq": ineq, "step_length": step_length,
+                "max_abs": max_abs,
                 "positive_work": positive, "negative_work": seg_s.negative_work + seg_f.negative_work}
 
     def _invariance(self, run: HybridRunner, z_s_end, z_f0, z_f_end, z_s0):
@@ -343,6 +360,8 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
             + [f"{n} (flight sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in fl])
     ineq += (["landing impulse normal", "landing impulse friction cone"] if problem.kind == "rigid"
              else ["touchdown penetration rate"])
+    if problem.options.max_floquet is not None:
+        ineq.append("h_Lambda max |Floquet multiplier|")
     return eq, ineq
 
 
@@ -487,3 +506,48 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     success = viol <= opts.constraint_tolerance and problem.evaluate(x)["ok"]
     return OptimizationResult(success, res.message, x, problem.evaluate(x)["cot"], viol,
                               state["iteration"], problem.evaluations, time.perf_counter() - t0, worst)
+
+
+# ------------------------------------------------------------- orchestration
+def decision_vector_from_gait(problem: GaitProblem, gait) -> np.ndarray:
+    """Warm start: x_opt from a gait file's parameters (any speed; the other ground too).
+
+    From the other ground kind the stance state is converted at the same CoM state:
+    compliant -> rigid ``L = sigma + z p_x - x p_z`` (angular momentum about the foot at the
+    origin); rigid -> compliant the rigid stance lift (pitch, height, velocities).
+    """
+    p = gait.parameters
+    z_s = np.asarray(p["z_ssp_plus"], float)
+    z_f = np.asarray(p["z_flight_plus"], float)
+    m = problem.mass
+    if problem.kind == "rigid" and len(z_s) == 6:
+        x, zc, _, px, pz, sigma = z_s
+        z_s = np.array([x, sigma + zc * px - x * pz])
+    elif problem.kind == "compliant" and len(z_s) == 2:
+        from .ground import RigidGround
+
+        rigid = HybridRunner(problem.robot, p["alpha_ssp"], p["alpha_flight"], p["xi_ssp"], p["xi_flight"],
+                             RigidGround("rigid", problem.ground.mu), problem.options.step)
+        lifted = rigid.ssp.flight_state(z_s)
+        z_s = np.array([lifted[0], lifted[1], lifted[2], m * lifted[3], m * lifted[4], lifted[5]])
+    return problem.layout.pack(p["alpha_ssp"], p["alpha_flight"], z_s, z_f, gait.t_ssp, gait.t_flight)
+
+
+def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | None = None):
+    """The gait file of an optimized decision vector: event-located step, Floquet, samples."""
+    from . import __version__
+    from .gait_builder import build_gait
+    from .stability import floquet_variational
+
+    L = problem.layout
+    run = problem.runner(x)
+    floquet, step = floquet_variational(run, x[L.z_ssp])
+    solver = {"optimizer": problem.options.method, "max_floquet": problem.options.max_floquet,
+              "derivatives": "forward differences, block-sparse over the two shooting segments",
+              "package_version": __version__}
+    if result is not None:
+        solver.update({"iterations": result.iterations, "evaluations": result.evaluations,
+                       "wall_time_s": result.wall_time, "constraint_violation": result.max_violation,
+                       "status": "converged" if result.success else "infeasible", "message": str(result.message)})
+    gait = build_gait(run, step, problem.speed, floquet, solver)
+    return gait, step, floquet

@@ -92,3 +92,53 @@ def test_ground_fit_writes_readable_files(tmp_path):
     assert toml.stat().st_mode & 0o044  # group/other readable (subject to the umask)
     assert (tmp_path / "plots" / "drop_fit.png").stat().st_size > 1000
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp files left
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["optimize", "--ground", "rigid", "--speed", "12", "-o", "g.json"], "--speed must be in [0.3, 6] m/s"),
+        (["optimize", "--ground", "rigid", "--speed", "2", "--max-floquet", "-1", "-o", "g.json"], "--max-floquet must be > 0"),
+        (["optimize", "--ground", "rigid", "--speed", "2", "-o", "/nonexistent/g.json"], "does not exist"),
+        (["optimize", "--ground", "compliant", "--speed", "2", "--ground-file", "rigid", "-o", "g.json"],
+         "--ground compliant but rigid is a rigid ground"),
+        (["optimize", "--ground", "soft", "--speed", "2", "-o", "g.json"], "invalid choice: 'soft'"),
+        (["check", "missing.json"], "missing.json"),
+    ],
+)
+def test_optimize_and_check_refuse_bad_input(argv, message, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "hzd_pin", *argv], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert out.returncode == EXIT_USAGE, out.stderr
+    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "g.json").exists()
+
+
+def test_check_reports_a_gait_that_is_not_optimized(tmp_path):
+    """The rigid test orbit as a gait file: periodic and stable in the zero dynamics, but not
+    hybrid invariant -- check says so and exits 1."""
+    import json as _json
+    from pathlib import Path
+
+    import numpy as np
+
+    from hzd_pin.gait import save_gait
+    from hzd_pin.gait_builder import build_gait
+    from hzd_pin.ground import load_ground
+    from hzd_pin.robot import FiveLinkRobot
+    from hzd_pin.stability import floquet_variational
+    from hzd_pin.step import HybridRunner, StepOptions
+
+    data = _json.loads((Path(__file__).parent / "data" / "periodic_rigid.json").read_text())
+    run = HybridRunner(FiveLinkRobot(), data["alpha_ssp"], data["alpha_flight"], data["xi_ssp"], data["xi_flight"],
+                       load_ground("rigid"), StepOptions(rtol=1e-9, atol=1e-11))
+    fl, step = floquet_variational(run, np.array(data["z_ssp_plus"]))
+    path = save_gait(build_gait(run, step, step.step_length / step.t_step, fl, {"max_floquet": 1.0}), tmp_path / "g.json")
+    out = run_cli = subprocess.run([sys.executable, "-m", "hzd_pin", "check", str(path), "--json"],
+                                   capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1, run_cli.stderr
+    report = _json.loads(out.stdout)
+    assert report["periodicity_error"] < 1e-6
+    assert report["max_abs_variational"] == pytest.approx(0.843379, abs=1e-5)
+    assert report["max_abs_finite_difference"] == pytest.approx(report["max_abs_variational"], abs=1e-5)
+    assert any("hybrid invariance" in f for f in report["failures"])

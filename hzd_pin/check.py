@@ -1,0 +1,110 @@
+"""``hzd-pin check``: re-simulate a gait file from its parameters and report what holds.
+
+:func:`check_gait` rebuilds the controller from the file's ``parameters``, re-runs the
+event-located hybrid step from ``z_s+`` and reports: periodicity error, the margin of every
+constraint group of eq. (24) (:mod:`hzd_pin.optimization`), the cost of transport recomputed
+against the file's, step length and frequency, the Floquet multipliers by both routes
+(variational, finite-difference Poincare map), and the independent Pinocchio-only physics
+check of the sampled trajectory (:func:`hzd_pin.gait.verify_gait_physics`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gait import check_urdf_matches, load_gait, resolve_urdf_path, verify_gait_physics
+from .gait_builder import cost_of_transport
+from .ground import ground_from_dict
+from .optimization import GaitProblem, OptimizationOptions, _constraint_names, decision_vector_from_gait
+from .robot import FiveLinkRobot
+from .stability import floquet_finite_difference, floquet_variational
+from .step import HybridRunner
+
+__all__ = ["check_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL"]
+
+PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
+CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
+COT_RTOL = 1e-3  # recomputed CoT vs the file's
+NORMALISATION_TOL = 1e-9  # m; xi stored vs implied by z_s+, z_f+, t_f
+
+
+def _group(name: str) -> str:
+    return name.split(" (")[0].split(" [")[0]
+
+
+def check_gait(path) -> dict:
+    """The report of ``hzd-pin check`` as a dict (``passed``, ``lines`` for humans, numbers)."""
+    gait = load_gait(path)
+    robot = FiveLinkRobot(resolve_urdf_path(gait))
+    check_urdf_matches(gait, robot)
+    ground = ground_from_dict(gait.ground, name=gait.ground.get("kind", "ground"))
+    max_floquet = gait.solver.get("max_floquet")
+    problem = GaitProblem(robot, ground, gait.speed, OptimizationOptions(max_floquet=max_floquet))
+    x = decision_vector_from_gait(problem, gait)
+    out = problem.evaluate(x)
+    names_eq, names_in = _constraint_names(problem)
+    margins: dict = {}
+    if out["ok"]:
+        for name, value in zip(names_eq, -np.abs(out["eq"])):
+            margins[_group(name)] = min(margins.get(_group(name), np.inf), float(value))
+        for name, value in zip(names_in, out["ineq"]):
+            margins[_group(name)] = min(margins.get(_group(name), np.inf), float(value))
+    p = gait.parameters
+    run = HybridRunner(robot, p["alpha_ssp"], p["alpha_flight"], p["xi_ssp"], p["xi_flight"], ground,
+                       problem.options.step)  # the controller exactly as the file stores it
+    L = problem.layout
+    z_s = x[L.z_ssp]
+    lines, failures = [], []
+    report = {"file": str(path), "ground": ground.kind, "speed": gait.speed}
+    derived = np.concatenate(problem.normalisation(x))
+    stored = np.concatenate([p["xi_ssp"], p["xi_flight"]])
+    if np.abs(derived - stored).max() > NORMALISATION_TOL:
+        failures.append("the file's phase normalisation xi differs from the one its initial states imply "
+                        f"({np.abs(derived - stored).max():.2e} m): not an optimized gait of eq. (24)")
+    try:
+        floquet, step = floquet_variational(run, z_s)
+    except ValueError as exc:
+        failures.append(f"re-simulation: {exc}")
+        floquet, step = None, None
+    if step is not None:
+        periodicity = float(np.abs(step.z_next - z_s).max() / max(np.abs(z_s).max(), 1.0))
+        fd = floquet_finite_difference(run, step.z_flight_minus)
+        cot = cost_of_transport(run, step)["cost_of_transport"]
+        report.update({
+            "periodicity_error": periodicity, "t_ssp": step.t_ssp, "t_flight": step.t_flight,
+            "step_length": step.step_length, "step_frequency": 1.0 / step.t_step, "cost_of_transport": cot,
+            "cost_of_transport_file": gait.cost_of_transport,
+            "floquet_variational": [[z.real, z.imag] for z in floquet.multipliers],
+            "floquet_finite_difference": [[z.real, z.imag] for z in fd.multipliers],
+            "max_abs_variational": floquet.max_abs, "max_abs_finite_difference": fd.max_abs,
+        })
+        lines += [
+            f"gait {path}: {ground.kind} ground, {gait.speed} m/s",
+            f"  periodicity error     {periodicity:.2e}  (tolerance {PERIODICITY_TOL:g})",
+            f"  t_ssp / t_flight      {step.t_ssp:.4f} / {step.t_flight:.4f} s   (file {gait.t_ssp:.4f} / {gait.t_flight:.4f})",
+            f"  step length           {step.step_length:.4f} m, frequency {1.0 / step.t_step:.3f} Hz",
+            f"  cost of transport     {cot:.5f}   (file {gait.cost_of_transport:.5f})",
+            f"  max |Lambda|          {floquet.max_abs:.6f} variational, {fd.max_abs:.6f} finite differences"
+            + ("" if max_floquet is None else f"  (bound {max_floquet})"),
+            "  multipliers           " + ", ".join(f"{z.real:+.4f}{z.imag:+.4f}j" for z in floquet.multipliers),
+        ]
+        if periodicity > PERIODICITY_TOL:
+            failures.append(f"periodicity error {periodicity:.2e} > {PERIODICITY_TOL:g}")
+        if abs(cot - gait.cost_of_transport) > COT_RTOL * max(abs(gait.cost_of_transport), 1e-12):
+            failures.append(f"cost of transport {cot:.5f} differs from the file's {gait.cost_of_transport:.5f}")
+        if max_floquet is not None and floquet.max_abs >= max_floquet:
+            failures.append(f"max |Lambda| {floquet.max_abs:.4f} >= bound {max_floquet}")
+    lines.append("  constraint margins (scaled; >= 0 holds, equalities show -|residual|):")
+    for name, value in margins.items():
+        flag = "" if value >= -CONSTRAINT_TOL else "   <-- violated"
+        lines.append(f"    {name:<40} {value:+.3e}{flag}")
+        if value < -CONSTRAINT_TOL:
+            failures.append(f"constraint {name} violated by {-value:.2e}")
+    physics = verify_gait_physics(gait, robot)
+    physics_failures = physics.failures()
+    lines.append("  trajectory physics (Pinocchio only): " + ("ok" if not physics_failures else "; ".join(physics_failures)))
+    failures += [f"trajectory: {f}" for f in physics_failures]
+    report.update({"margins": margins, "failures": failures, "passed": not failures})
+    lines.append("PASSED" if not failures else f"FAILED ({len(failures)}): " + "; ".join(failures))
+    report["lines"] = lines
+    return report
