@@ -48,6 +48,7 @@ FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation 
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
 FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
+POLISH_ITERATIONS = 30  # Gauss-Newton feasibility polish after the optimizer
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
@@ -423,8 +424,14 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
     """Gauss-Newton (scipy ``least_squares``, trust-region reflective) on the violations
     ``[g; min(h, 0)]`` in scaled variables: the cold-start phase before trust-constr, which
     converges slowly from far-infeasible points.  Returns the restored x."""
+    from dataclasses import replace
+
     from scipy.optimize import least_squares
 
+    if problem.options.max_floquet is not None:
+        # restore g = 0, h >= 0 first: the Floquet bound (non-smooth, and huge far from an orbit)
+        # would dominate the least-squares residual; the optimizer imposes it afterwards
+        problem = GaitProblem(problem.robot, problem.ground, problem.speed, replace(problem.options, max_floquet=None))
     S = problem.x_scale
     L = problem.layout
     lb = np.full(L.size, -np.inf)
@@ -503,6 +510,13 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
                        bounds=bounds, callback=callback, options={"maxiter": opts.max_iterations, "ftol": opts.tolerance})
     x = res.x * S
     viol, worst = violations(problem, x)
+    if viol > opts.constraint_tolerance and problem.evaluate(x)["ok"]:
+        # the quasi-Newton SQP leaves small violations; a Gauss-Newton polish removes them
+        # (it moves the point along the constraint manifold only as far as needed)
+        polished = restore_feasibility(problem, x, max_iterations=POLISH_ITERATIONS)
+        if violations(problem, polished)[0] < viol:
+            x = polished
+            viol, worst = violations(problem, x)
     success = viol <= opts.constraint_tolerance and problem.evaluate(x)["ok"]
     return OptimizationResult(success, res.message, x, problem.evaluate(x)["cot"], viol,
                               state["iteration"], problem.evaluations, time.perf_counter() - t0, worst)

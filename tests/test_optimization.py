@@ -7,12 +7,7 @@ from hzd_pin.ground import load_ground
 from hzd_pin.optimization import (FD_RELATIVE_STEP, GaitProblem, OptimizationOptions, initial_decision_vector,
                                   restore_feasibility,
                                   violations)
-from hzd_pin.robot import FiveLinkRobot
 
-
-@pytest.fixture(scope="module")
-def robot():
-    return FiveLinkRobot()
 
 
 @pytest.fixture(scope="module", params=["rigid", "peat"])

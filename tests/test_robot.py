@@ -28,10 +28,6 @@ ENERGY_RTOL = 1e-8  # the issue's bound on energy drift over 1 s of unforced fli
 INTEGRATOR_TOL = 1e-12  # DOP853 tolerance for the energy tests: well below ENERGY_RTOL
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return FiveLinkRobot()
-
 
 def random_state(rng, n=7, spread=0.6):
     q = rng.uniform(-spread, spread, n)

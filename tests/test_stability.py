@@ -9,7 +9,6 @@ import pytest
 
 from hzd_pin.floquet import finite_difference_jacobian, floquet_multipliers, monodromy_from_pieces
 from hzd_pin.ground import load_ground
-from hzd_pin.robot import FiveLinkRobot
 from hzd_pin.stability import floquet_finite_difference, floquet_variational, monodromy, periodic_orbit
 from hzd_pin.step import HybridRunner, StepOptions
 
@@ -19,10 +18,6 @@ TRIVIAL_TOL = 1e-8  # |Lambda_0 - 1| on a periodic orbit at rtol 1e-12
 SECTION_TOL = 1e-8  # multipliers at different sections (same products, permuted)
 FD_TOL = 1e-6  # variational vs finite-difference Poincare map, relative to max |Lambda|
 
-
-@pytest.fixture(scope="module")
-def robot():
-    return FiveLinkRobot()
 
 
 @pytest.fixture(scope="module", params=["peat", "rigid"])

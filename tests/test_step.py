@@ -5,10 +5,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from conftest import make_runner
 from hzd_pin.floquet import finite_difference_jacobian
 from hzd_pin.ground import load_ground
-from hzd_pin.initial_guess import heuristic_gait
-from hzd_pin.robot import FiveLinkRobot
 from hzd_pin.step import HybridRunner, StepOptions, sample_step
 
 SALTATION_RTOL = 1e-6  # the bound for saltation vs finite differences of the step map
@@ -18,19 +17,8 @@ FD_STEP = 3e-6  # relative step per coordinate: truncation ~h^2 vs integration n
 TIGHT = dict(rtol=1e-12, atol=1e-12)
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return FiveLinkRobot()
 
 
-@pytest.fixture(scope="module")
-def guess():
-    return heuristic_gait(2.0)
-
-
-def make_runner(robot, guess, ground, **options):
-    return HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight,
-                        load_ground(ground), StepOptions(**options))
 
 
 def start_state(run, guess):

@@ -3,31 +3,20 @@
 import numpy as np
 import pytest
 
+from conftest import make_runner as runner_for
 from fd import assert_jacobian, numerical_jacobian
 from hzd_pin import bezier
 from hzd_pin.ground import load_ground
-from hzd_pin.initial_guess import heuristic_gait
 from hzd_pin.posture import PostureMap, PostureTable, _flatten, rotation
-from hzd_pin.robot import GRAVITY, FiveLinkRobot
+from hzd_pin.robot import GRAVITY
 from hzd_pin.step import HybridRunner, StepOptions
 from hzd_pin.transitions import (compliant_landing, compliant_takeoff, inelastic_impact, relabel, rigid_landing,
                                  rigid_takeoff)
 from hzd_pin.virtual_constraints import VirtualConstraint
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return FiveLinkRobot()
 
 
-@pytest.fixture(scope="module")
-def guess():
-    return heuristic_gait(2.0)
-
-
-def runner_for(robot, guess, ground_name, **options):
-    return HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight,
-                        load_ground(ground_name), StepOptions(**options))
 
 
 def in_contact_state(runner, penetration=0.004, xdot=2.0, zdot=-0.3, x=-0.05, theta=0.08, theta_dot=0.4):
