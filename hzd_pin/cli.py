@@ -114,15 +114,16 @@ def _cmd_optimize(args) -> int:
 
     if not 0.3 <= args.speed <= 6.0:
         raise HzdPinError(f"--speed must be in [0.3, 6] m/s, got {args.speed}")
-    if args.max_floquet is not None and not args.max_floquet > 0:
-        raise HzdPinError(f"--max-floquet must be > 0, got {args.max_floquet}")
+    if not args.max_floquet > 0:
+        raise HzdPinError(f"--max-floquet must be > 0 (inf: no stability constraint), got {args.max_floquet}")
+    max_floquet = None if args.max_floquet == float("inf") else args.max_floquet
     out = Path(args.output)
     if not out.parent.is_dir():
         raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
     robot = FiveLinkRobot(args.urdf)
     problem = GaitProblem(robot, _ground_for(args), args.speed,
                           OptimizationOptions(method=args.method, max_iterations=args.max_iterations,
-                                              max_floquet=args.max_floquet))
+                                              max_floquet=max_floquet))
     x0 = decision_vector_from_gait(problem, load_gait(args.init)) if args.init else initial_decision_vector(problem)
 
     def progress(info):
@@ -131,7 +132,7 @@ def _cmd_optimize(args) -> int:
               file=sys.stderr, flush=True)
 
     print(f"hzd-pin optimize: {problem.kind} ground, {args.speed} m/s, {args.method}"
-          f"{'' if args.max_floquet is None else f', max |Lambda| <= {args.max_floquet}'}", file=sys.stderr)
+          f"{'' if max_floquet is None else f', max |Lambda| <= {max_floquet}'}", file=sys.stderr)
     if not args.init:
         x0 = restore_feasibility(problem, x0, progress=progress)
     result = optimize_gait(problem, x0, progress=progress)
@@ -200,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--speed", type=float, required=True, help="average speed, m/s")
     opt.add_argument("--urdf", default=None, help="URDF of a five-link biped (default: the bundled prototype)")
     opt.add_argument("--ground-file", default=None, help="TOML ground (default: peat for compliant, rigid)")
-    opt.add_argument("--max-floquet", type=float, default=1.0, help="bound on max |Lambda| (eq. 23); default 1.0")
+    opt.add_argument("--max-floquet", type=float, default=1.0,
+                     help="bound on max |Lambda| (eq. 23); default 1.0; inf: no stability constraint")
     opt.add_argument("--init", default=None, help="warm start from a gait file (another speed or ground)")
     opt.add_argument("--method", choices=("trust-constr", "SLSQP"), default="trust-constr")
     opt.add_argument("--max-iterations", type=int, default=300)

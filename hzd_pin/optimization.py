@@ -48,7 +48,7 @@ FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation 
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
 FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
-POLISH_ITERATIONS = 30  # Gauss-Newton feasibility polish after the optimizer
+POLISH_ITERATIONS = 60  # Gauss-Newton feasibility polish after the optimizer
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
