@@ -105,7 +105,6 @@ def _ground_for(args):
 
 
 def _cmd_optimize(args) -> int:
-    import numpy as np
 
     from .gait import load_gait, save_gait
     from .optimization import (GaitProblem, OptimizationOptions, decision_vector_from_gait, gait_from_solution,

@@ -19,7 +19,7 @@ Integrators come from a registry (``METHODS``); the defaults were chosen by
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import solve_ivp

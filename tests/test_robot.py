@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 from fd import assert_jacobian
 
 
-from hzd_pin.robot import FiveLinkRobot, Multibody, default_urdf_path, planar_composite_model
+from hzd_pin.robot import Multibody, default_urdf_path, planar_composite_model
 from planar_chain import PlanarTree
 
 # Table 1 of the paper: mass (kg), inertia about the CoM (kg m^2), length (m), CoM (m).

@@ -81,7 +81,6 @@ def test_monodromy_equals_finite_differences_of_the_period_map(orbit):
     period = step.t_step
 
     def period_map(zf):
-        rest = step.t_flight - t_mid
         ev = lambda t, y: run.flight.landing_guard(y)  # noqa: E731
         ev.terminal, ev.direction = True, -1.0
         sol = run.integrate_phase(run.flight, zf, 1.0, "DOP853", False, events=[ev])

@@ -9,7 +9,6 @@ from hzd_pin import bezier
 from hzd_pin.ground import load_ground
 from hzd_pin.posture import PostureMap, PostureTable, _flatten, rotation
 from hzd_pin.robot import GRAVITY
-from hzd_pin.step import HybridRunner, StepOptions
 from hzd_pin.transitions import (compliant_landing, compliant_takeoff, inelastic_impact, relabel, rigid_landing,
                                  rigid_takeoff)
 from hzd_pin.virtual_constraints import VirtualConstraint
