@@ -213,6 +213,13 @@ def _in_contact(dz):
     return contact, dz_safe
 
 
+def _check_silva_parameters(law) -> None:
+    """Silva et al.'s laws (1a)/(1b) share their parameters: K > 0, B >= 0, delta_max > 0."""
+    object.__setattr__(law, "K", _check_param(law.role, "K", law.K, 0.0, False))
+    object.__setattr__(law, "B", _check_param(law.role, "B", law.B, 0.0, True))
+    object.__setattr__(law, "delta_max", _check_param(law.role, "delta_max", law.delta_max, 0.0, False))
+
+
 class _Law:
     """Shared behaviour of the contact laws (frozen dataclasses defined below)."""
 
@@ -259,9 +266,7 @@ class SilvaNormal(_Law):
     role: ClassVar[str] = "normal"
 
     def __post_init__(self):
-        object.__setattr__(self, "K", _check_param(self.role, "K", self.K, 0.0, False))
-        object.__setattr__(self, "B", _check_param(self.role, "B", self.B, 0.0, True))
-        object.__setattr__(self, "delta_max", _check_param(self.role, "delta_max", self.delta_max, 0.0, False))
+        _check_silva_parameters(self)
 
     @property
     def damping_coefficient(self) -> float:
@@ -435,9 +440,7 @@ class SilvaTangential(_Law):
     role: ClassVar[str] = "tangential"
 
     def __post_init__(self):
-        object.__setattr__(self, "K", _check_param(self.role, "K", self.K, 0.0, False))
-        object.__setattr__(self, "B", _check_param(self.role, "B", self.B, 0.0, True))
-        object.__setattr__(self, "delta_max", _check_param(self.role, "delta_max", self.delta_max, 0.0, False))
+        _check_silva_parameters(self)
 
     @property
     def damping_coefficient(self) -> float:
