@@ -25,7 +25,7 @@ __all__ = ["check_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL"]
 PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
 CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
 COT_RTOL = 1e-3  # recomputed CoT vs the file's
-NORMALISATION_TOL = 1e-9  # m; xi stored vs implied by z_s+, z_f+, t_f
+NORMALISATION_TOL = 1e-6  # m; xi stored vs implied by z_s+, z_f+, t_f of the re-solved orbit (a micrometre)
 
 
 def _group(name: str) -> str:

@@ -134,6 +134,16 @@ def _cmd_optimize(args) -> int:
           f"{'' if max_floquet is None else f', max |Lambda| <= {max_floquet}'}", file=sys.stderr)
     if not args.init:
         x0 = restore_feasibility(problem, x0, progress=progress)
+        if max_floquet is not None:
+            # cold start in two stages: the most efficient periodic gait first, then the
+            # stability bound from there (measured: the bound alone from the cold start stalls)
+            print("  stage 1: without the stability bound", file=sys.stderr, flush=True)
+            free = GaitProblem(robot, problem.ground, args.speed,
+                               OptimizationOptions(method=args.method, max_iterations=args.max_iterations))
+            first = optimize_gait(free, x0, progress=progress)
+            if first.success:
+                x0 = first.x
+            print("  stage 2: with max |Lambda| <= {}".format(max_floquet), file=sys.stderr, flush=True)
     result = optimize_gait(problem, x0, progress=progress)
     if not result.success and not args.keep_best:
         worst = "; ".join(f"{name} ({v:.2e})" for name, v in result.worst_constraints)

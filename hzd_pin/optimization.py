@@ -48,7 +48,23 @@ FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation 
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
 FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
-POLISH_ITERATIONS = 60  # Gauss-Newton feasibility polish after the optimizer
+GAIT_FILE_RTOL = 1e-12  # integrator tolerance of the orbit written to a gait file
+FILE_POLISH_ITERATIONS, FILE_POLISH_TOLERANCE = 6, 1e-9  # projected Newton at GAIT_FILE_RTOL before writing
+# trust-constr starts from the restored (feasible to ~1e-10) point, so a small initial barrier
+# parameter does not throw it back into the interior: measured on rigid 2 m/s, 60 iterations
+# reach CoT 0.363 (default barrier 0.1: 0.60, still infeasible by 1e-2)
+TRUST_CONSTR_OPTIONS = {"initial_tr_radius": 1.0, "initial_barrier_parameter": 1e-3, "initial_barrier_tolerance": 1e-3}
+# stop the optimizer when it stalls: the CoT fell by less than STALL_RTOL (relative) over the last
+# STALL_WINDOW iterations at a point within STALL_VIOLATION of feasibility (the polish then
+# removes the rest: measured, it converges quadratically from 3e-2); trust-constr otherwise
+# creeps to max_iterations
+STALL_WINDOW, STALL_RTOL, STALL_VIOLATION = 15, 1e-3, 0.1
+POLISH_ITERATIONS = 60  # projected-Newton feasibility polish after the optimizer (restore_feasibility)
+SSP_CONSTRAINTS = ("h1 normal force", "h2 friction cone, F_x <= mu F_z", "h2 friction cone, -F_x <= mu F_z",
+                   "h3 stance foot in ground", "h4 swing foot clear", "h5 stance knee", "h6 swing knee")
+FLIGHT_CONSTRAINTS = ("h7 knee 1", "h8 knee 2", "h9 trailing foot clear", "h10 leading foot clear")
+RIGID_IMPACT_CONSTRAINTS = ("landing impulse normal", "landing impulse friction cone, P_x <= mu P_z",
+                            "landing impulse friction cone, -P_x <= mu P_z")
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
@@ -183,8 +199,10 @@ class GaitProblem:
             rx, rz = run.ssp.posture.terms(vc.phase(x), SWING_TERMS)
             swing_z = zc - np.sin(theta) * rx + np.cos(theta) * rz
             q_b = vc.reference(x)[0]
-            return [fz / weight, (self.ground.mu * fz - abs(fx)) / weight, -stance_z / 0.01,
-                    (swing_z - FOOT_CLEARANCE) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
+            # the friction cone |F_x| <= mu F_z as two smooth rows: at take-off F_z = 0 (g3) forces
+            # F_x = 0, and the kink of |F_x| there spoils both the finite differences and Newton
+            return [fz / weight, (self.ground.mu * fz - fx) / weight, (self.ground.mu * fz + fx) / weight,
+                    -stance_z / 0.01, (swing_z - FOOT_CLEARANCE) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
         stance_foot, swing_foot = run.flight.foot_positions(z)
         q_b = run.vc_flight.reference(z[0])[0]
         return [q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01 + 1e-9, (swing_foot[1] - FOOT_CLEARANCE) / 0.01]
@@ -222,8 +240,8 @@ class GaitProblem:
     def sizes(self):
         n_s = self.layout.n_ssp
         n_eq = 6 + n_s + 3 + 16
-        n_path = CONSTRAINT_SAMPLES * (6 + 4)
-        n_in = n_path + (2 if self.kind == "rigid" else 1) + (self.options.max_floquet is not None)
+        n_path = CONSTRAINT_SAMPLES * (len(SSP_CONSTRAINTS) + len(FLIGHT_CONSTRAINTS))
+        n_in = n_path + (len(RIGID_IMPACT_CONSTRAINTS) if self.kind == "rigid" else 1) + (self.options.max_floquet is not None)
         return n_eq, n_in
 
     def _assemble(self, run: HybridRunner, x, seg_s: Segment, seg_f: Segment) -> dict:
@@ -288,7 +306,9 @@ class GaitProblem:
             v_plus, impulse = inelastic_impact(self.robot, fs.q, fs.v, run.flight.swing_foot)
             _, qdot = self.robot.to_paper(fs.q, v_plus, stance=2)  # the landing leg is the new stance leg
             res.append((dqs0 * qdot[0] - qdot[3:]) / 0.1)
-            extra = [impulse[1] / (self.mass * 0.1), (self.ground.mu * impulse[1] - abs(impulse[0])) / (self.mass * 0.1)]
+            mu_n = self.ground.mu * impulse[1]
+            extra = [impulse[1] / (self.mass * 0.1), (mu_n - impulse[0]) / (self.mass * 0.1),
+                     (mu_n + impulse[0]) / (self.mass * 0.1)]
         return np.concatenate(res), np.array(extra)
 
     def _x_and_rate(self, run: HybridRunner, z_s):
@@ -354,13 +374,9 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
           + [f"hybrid invariance take-off qdot_b[{i}]" for i in range(4)]
           + [f"hybrid invariance landing q_b[{i}]" for i in range(4)]
           + [f"hybrid invariance landing qdot_b[{i}]" for i in range(4)])
-    ssp = ["h1 normal force", "h2 friction cone", "h3 stance foot in ground", "h4 swing foot clear",
-           "h5 stance knee", "h6 swing knee"]
-    fl = ["h7 knee 1", "h8 knee 2", "h9 trailing foot clear", "h10 leading foot clear"]
-    ineq = ([f"{n} (SSP sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in ssp]
-            + [f"{n} (flight sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in fl])
-    ineq += (["landing impulse normal", "landing impulse friction cone"] if problem.kind == "rigid"
-             else ["touchdown penetration rate"])
+    ineq = ([f"{n} (SSP sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in SSP_CONSTRAINTS]
+            + [f"{n} (flight sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in FLIGHT_CONSTRAINTS])
+    ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate"])
     if problem.options.max_floquet is not None:
         ineq.append("h_Lambda max |Floquet multiplier|")
     return eq, ineq
@@ -420,42 +436,73 @@ def initial_decision_vector(problem: GaitProblem, guess=None) -> np.ndarray:
     return problem.layout.pack(guess.alpha_ssp, guess.alpha_flight, z_s, z_f, t_s, t_f)
 
 
-def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None):
-    """Gauss-Newton (scipy ``least_squares``, trust-region reflective) on the violations
-    ``[g; min(h, 0)]`` in scaled variables: the cold-start phase before trust-constr, which
-    converges slowly from far-infeasible points.  Returns the restored x."""
-    from dataclasses import replace
+def _max_violation(out) -> float:
+    return float(max(np.abs(out["eq"]).max(), np.maximum(-out["ineq"], 0.0).max()))
 
-    from scipy.optimize import least_squares
+
+def _feasibility_step(eq, ineq, Je, Ji, lower, upper):
+    """The minimum-norm step of the linearised constraints: ``min |d|^2 / 2`` s.t. ``eq + Je d = 0``,
+    ``ineq + Ji d >= 0``, ``lower <= d <= upper`` (a QP, solved by SLSQP: its first iterate is the
+    exact QP step, the objective's Hessian being the identity).  Where the linearisation is
+    inconsistent, SLSQP returns its least-squares compromise."""
+    from scipy.optimize import Bounds
+
+    n = Je.shape[1]
+    constraints = [{"type": "eq", "fun": lambda d: eq + Je @ d, "jac": lambda d: Je},
+                   {"type": "ineq", "fun": lambda d: ineq + Ji @ d, "jac": lambda d: Ji}]
+    res = minimize(lambda d: 0.5 * d @ d, np.clip(np.zeros(n), lower, upper), jac=lambda d: d, method="SLSQP",
+                   constraints=constraints, bounds=Bounds(lower, upper),
+                   options={"maxiter": 100, "ftol": 1e-15})
+    return res.x
+
+
+def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None, tolerance: float = 1e-10):
+    """Projected (Gauss-)Newton on the constraints ``g = 0, h >= 0`` in scaled variables: each
+    iteration takes the minimum-norm step of the linearised constraints (equalities and *all*
+    inequalities, so an inactive one is not driven across zero by the step) inside a trust
+    region, with a backtracking line search on the max scaled violation.  Converges
+    quadratically near a regular feasible point.  The cold-start phase before the optimizer
+    and its final polish.  ``max_iterations`` counts Jacobian evaluations.  Returns the restored x."""
+    from dataclasses import replace
 
     if problem.options.max_floquet is not None:
         # restore g = 0, h >= 0 first: the Floquet bound (non-smooth, and huge far from an orbit)
-        # would dominate the least-squares residual; the optimizer imposes it afterwards
+        # would dominate; the optimizer imposes it afterwards
         problem = GaitProblem(problem.robot, problem.ground, problem.speed, replace(problem.options, max_floquet=None))
     S = problem.x_scale
     L = problem.layout
     lb = np.full(L.size, -np.inf)
     lb[[L.t_ssp, L.t_flight]] = 0.02 / S[[L.t_ssp, L.t_flight]]
-    count = {"n": 0}
-
-    def residual(y):
-        out = problem.evaluate(y * S)
-        return np.concatenate([out["eq"], np.minimum(out["ineq"], 0.0)])
-
-    def jacobian(y):
-        _, Je, Ji = problem.jacobians(y * S)
-        active = problem.evaluate(y * S)["ineq"] < 0.0
-        count["n"] += 1
+    y = np.maximum(x0 / S, lb + 1e-9)
+    radius = 1.0
+    out = problem.evaluate(y * S)
+    viol = _max_violation(out) if out["ok"] else np.inf
+    jac_y, Je, Ji = None, None, None
+    for iteration in range(1, max_iterations + 1):
         if progress is not None:
-            r = residual(y)
-            progress({"iteration": count["n"], "stage": "feasibility", "violation": float(np.abs(r).max()),
-                      "cot": problem.evaluate(y * S)["cot"]})
-        return np.vstack([Je * S, (Ji * S) * active[:, None]])
-
-    y0 = np.maximum(x0 / S, lb + 1e-9)
-    res = least_squares(residual, y0, jac=jacobian, bounds=(lb, np.full(L.size, np.inf)), method="trf",
-                        max_nfev=max_iterations, xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    return res.x * S
+            progress({"iteration": iteration, "stage": "feasibility", "violation": viol, "cot": out["cot"]})
+        if viol <= tolerance or not out["ok"]:
+            break
+        if jac_y is None or not np.array_equal(jac_y, y):  # after a failed line search: same point
+            _, Je, Ji = problem.jacobians(y * S)
+            jac_y = y.copy()
+        d = _feasibility_step(out["eq"], out["ineq"], Je * S, Ji * S, np.maximum(lb - y, -radius),
+                              np.full(L.size, radius))
+        t = 1.0
+        while t > 1e-3:
+            trial = problem.evaluate((y + t * d) * S)
+            v_trial = _max_violation(trial) if trial["ok"] else np.inf
+            if v_trial < (1.0 - 1e-4 * t) * viol:
+                break
+            t *= 0.5
+        else:
+            radius = 0.25 * min(radius, np.abs(d).max())
+            if radius < 1e-12:
+                break
+            continue
+        y, out, viol = y + t * d, trial, v_trial
+        radius = min(2.0 * radius, 10.0) if t == 1.0 else max(t * np.abs(d).max(), 1e-9)
+    return y * S
 
 
 def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult:
@@ -487,14 +534,20 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     bounds = Bounds(lb, np.full(L.size, np.inf))
     t0 = time.perf_counter()
 
+    history = []
+
     def callback(*args):
         state["iteration"] += 1
+        y = args[0]
+        out = problem.evaluate(y * S)
+        viol = _max_violation(out) if out["ok"] else np.inf
         if progress is not None:
-            y = args[0]
-            out = problem.evaluate(y * S)
-            viol = max(np.abs(out["eq"]).max(), np.maximum(-out["ineq"], 0).max())
             progress({"iteration": state["iteration"], "cot": out["cot"], "violation": viol,
                       "time": time.perf_counter() - t0})
+        history.append(out["cot"])
+        stalled = (len(history) > STALL_WINDOW and viol <= STALL_VIOLATION
+                   and history[-1 - STALL_WINDOW] - history[-1] < STALL_RTOL * abs(history[-1]))
+        return bool(stalled)
 
     if opts.method == "trust-constr":
         constraints = [NonlinearConstraint(eq, 0.0, 0.0, jac=lambda y: jac_at(y)[1], hess=BFGS()),
@@ -502,7 +555,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         res = minimize(fun, x0 / S, method="trust-constr", jac=lambda y: jac_at(y)[0], hess=BFGS(),
                        constraints=constraints, bounds=bounds, callback=lambda y, info: callback(y),
                        options={"maxiter": opts.max_iterations, "gtol": opts.tolerance, "xtol": 1e-10,
-                                "verbose": opts.verbose, "initial_tr_radius": 0.5})
+                                "verbose": opts.verbose, **TRUST_CONSTR_OPTIONS})
     else:
         constraints = [{"type": "eq", "fun": eq, "jac": lambda y: jac_at(y)[1]},
                        {"type": "ineq", "fun": ineq, "jac": lambda y: jac_at(y)[2]}]
@@ -511,7 +564,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     x = res.x * S
     viol, worst = violations(problem, x)
     if viol > opts.constraint_tolerance and problem.evaluate(x)["ok"]:
-        # the quasi-Newton SQP leaves small violations; a Gauss-Newton polish removes them
+        # the quasi-Newton SQP leaves small violations; a projected-Newton polish removes them
         # (it moves the point along the constraint manifold only as far as needed)
         polished = restore_feasibility(problem, x, max_iterations=POLISH_ITERATIONS)
         if violations(problem, polished)[0] < viol:
@@ -550,12 +603,27 @@ def decision_vector_from_gait(problem: GaitProblem, gait) -> np.ndarray:
 def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | None = None):
     """The gait file of an optimized decision vector: event-located step, Floquet, samples."""
     from . import __version__
+    from dataclasses import replace
+
     from .gait_builder import build_gait
-    from .stability import floquet_variational
+    from .stability import floquet_variational, periodic_orbit
 
     L = problem.layout
-    run = problem.runner(x)
-    floquet, step = floquet_variational(run, x[L.z_ssp])
+    # the file gets the orbit of the optimized controller solved tightly (Newton on the step
+    # map at rtol 1e-12), so that its periodicity does not carry the optimizer's tolerance
+    tight = GaitProblem(problem.robot, problem.ground, problem.speed,
+                        replace(problem.options, step=replace(problem.options.step, rtol=GAIT_FILE_RTOL,
+                                                              atol=GAIT_FILE_RTOL)))
+    if result is not None and result.success:
+        # polish the constraints at the file's tolerance: the optimizer's rtol leaves ~1e-6
+        # mismatches of the joint rates that the gait file's own physics check would see
+        x = restore_feasibility(tight, x, max_iterations=FILE_POLISH_ITERATIONS, tolerance=FILE_POLISH_TOLERANCE)
+    run = tight.runner(x)
+    try:
+        z_star = periodic_orbit(run, x[L.z_ssp])[0]
+    except ValueError:
+        z_star = x[L.z_ssp]  # not periodic to the file's tolerance: check will say so
+    floquet, step = floquet_variational(run, z_star)
     solver = {"optimizer": problem.options.method, "max_floquet": problem.options.max_floquet,
               "derivatives": "forward differences, block-sparse over the two shooting segments",
               "package_version": __version__}

@@ -74,3 +74,20 @@ def test_bad_speed(robot):
 
         optimize_gait(GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(method="Nelder")),
                       np.zeros(66))
+
+
+def test_constraint_names_match_the_residuals(problem):
+    from hzd_pin.optimization import _constraint_names
+
+    prob, x0 = problem
+    names_eq, names_in = _constraint_names(prob)
+    assert (len(names_eq), len(names_in)) == prob.sizes
+    # the friction cone is two smooth rows (no |F_x| kink at take-off, where F_z = 0 forces F_x = 0)
+    assert sum("friction cone" in name and "SSP sample" in name for name in names_in) == 2 * 30
+
+
+def test_feasibility_restoration_converges_from_the_cold_start(robot):
+    """Projected Newton on the smooth constraints: quadratic convergence, a few Jacobians."""
+    prob = GaitProblem(robot, load_ground("rigid"), 2.0)
+    x1 = restore_feasibility(prob, initial_decision_vector(prob), max_iterations=10)
+    assert violations(prob, x1)[0] < 1e-8
