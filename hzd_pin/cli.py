@@ -107,8 +107,7 @@ def _ground_for(args):
 def _cmd_optimize(args) -> int:
 
     from .gait import load_gait, save_gait
-    from .optimization import (GaitProblem, OptimizationOptions, decision_vector_from_gait, gait_from_solution,
-                               initial_decision_vector, optimize_gait, restore_feasibility)
+    from .optimization import OptimizationOptions, gait_from_solution, solve
     from .robot import FiveLinkRobot
 
     if not 0.3 <= args.speed <= 6.0:
@@ -120,31 +119,21 @@ def _cmd_optimize(args) -> int:
     if not out.parent.is_dir():
         raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
     robot = FiveLinkRobot(args.urdf)
-    problem = GaitProblem(robot, _ground_for(args), args.speed,
-                          OptimizationOptions(method=args.method, max_iterations=args.max_iterations,
-                                              max_floquet=max_floquet))
-    x0 = decision_vector_from_gait(problem, load_gait(args.init)) if args.init else initial_decision_vector(problem)
 
     def progress(info):
+        if "message" in info:
+            print(f"  {info['message']}", file=sys.stderr, flush=True)
+            return
         stage = info.get("stage", "optimize")
         print(f"  [{stage}] iter {info['iteration']:4d}  CoT {info['cot']:.4f}  max violation {info['violation']:.2e}",
               file=sys.stderr, flush=True)
 
-    print(f"hzd-pin optimize: {problem.kind} ground, {args.speed} m/s, {args.method}"
+    options = OptimizationOptions(method=args.method, max_iterations=args.max_iterations, max_floquet=max_floquet)
+    ground = _ground_for(args)
+    print(f"hzd-pin optimize: {ground.kind} ground, {args.speed} m/s, {args.method}"
           f"{'' if max_floquet is None else f', max |Lambda| <= {max_floquet}'}", file=sys.stderr)
-    if not args.init:
-        x0 = restore_feasibility(problem, x0, progress=progress)
-        if max_floquet is not None:
-            # cold start in two stages: the most efficient periodic gait first, then the
-            # stability bound from there (measured: the bound alone from the cold start stalls)
-            print("  stage 1: without the stability bound", file=sys.stderr, flush=True)
-            free = GaitProblem(robot, problem.ground, args.speed,
-                               OptimizationOptions(method=args.method, max_iterations=args.max_iterations))
-            first = optimize_gait(free, x0, progress=progress)
-            if first.success:
-                x0 = first.x
-            print("  stage 2: with max |Lambda| <= {}".format(max_floquet), file=sys.stderr, flush=True)
-    result = optimize_gait(problem, x0, progress=progress)
+    problem, result = solve(robot, ground, args.speed, options, init=load_gait(args.init) if args.init else None,
+                            progress=progress)
     if not result.success and not args.keep_best:
         worst = "; ".join(f"{name} ({v:.2e})" for name, v in result.worst_constraints)
         print(f"hzd-pin: error: no feasible gait (max violation {result.max_violation:.2e}): {worst}", file=sys.stderr)

@@ -40,7 +40,8 @@ from .shooting import N_ALPHA, ShootingLayout
 from .step import HybridRunner, StepOptions
 from .transitions import inelastic_impact
 
-__all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "METHODS"]
+__all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "solve", "restore_feasibility",
+           "initial_decision_vector", "decision_vector_from_gait", "gait_from_solution", "violations", "METHODS"]
 
 CONSTRAINT_SAMPLES = 30  # samples per phase of the path constraints h1..h10
 WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
@@ -577,15 +578,20 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
 
 # ------------------------------------------------------------- orchestration
 def decision_vector_from_gait(problem: GaitProblem, gait) -> np.ndarray:
-    """Warm start: x_opt from a gait file's parameters (any speed; the other ground too).
+    """Warm start: x_opt from a gait file's parameters (any speed; the other ground too)."""
+    p = gait.parameters
+    return _convert(problem, p["alpha_ssp"], p["alpha_flight"], p["z_ssp_plus"], p["z_flight_plus"], gait.t_ssp,
+                    gait.t_flight, p["xi_ssp"], p["xi_flight"])
+
+
+def _convert(problem: GaitProblem, alpha_s, alpha_f, z_s, z_f, t_s, t_f, xi_s, xi_f) -> np.ndarray:
+    """x_opt for ``problem`` from a gait of either ground kind.
 
     From the other ground kind the stance state is converted at the same CoM state:
     compliant -> rigid ``L = sigma + z p_x - x p_z`` (angular momentum about the foot at the
     origin); rigid -> compliant the rigid stance lift (pitch, height, velocities).
     """
-    p = gait.parameters
-    z_s = np.asarray(p["z_ssp_plus"], float)
-    z_f = np.asarray(p["z_flight_plus"], float)
+    z_s = np.asarray(z_s, float)
     m = problem.mass
     if problem.kind == "rigid" and len(z_s) == 6:
         x, zc, _, px, pz, sigma = z_s
@@ -593,11 +599,11 @@ def decision_vector_from_gait(problem: GaitProblem, gait) -> np.ndarray:
     elif problem.kind == "compliant" and len(z_s) == 2:
         from .ground import RigidGround
 
-        rigid = HybridRunner(problem.robot, p["alpha_ssp"], p["alpha_flight"], p["xi_ssp"], p["xi_flight"],
-                             RigidGround("rigid", problem.ground.mu), problem.options.step)
+        rigid = HybridRunner(problem.robot, alpha_s, alpha_f, xi_s, xi_f, RigidGround("rigid", problem.ground.mu),
+                             problem.options.step)
         lifted = rigid.ssp.flight_state(z_s)
         z_s = np.array([lifted[0], lifted[1], lifted[2], m * lifted[3], m * lifted[4], lifted[5]])
-    return problem.layout.pack(p["alpha_ssp"], p["alpha_flight"], z_s, z_f, gait.t_ssp, gait.t_flight)
+    return problem.layout.pack(alpha_s, alpha_f, z_s, z_f, t_s, t_f)
 
 
 def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | None = None):
@@ -633,3 +639,54 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
                        "status": "converged" if result.success else "infeasible", "message": str(result.message)})
     gait = build_gait(run, step, problem.speed, floquet, solver)
     return gait, step, floquet
+
+
+def solve(robot, ground, speed: float, options: OptimizationOptions = OptimizationOptions(), init=None,
+          progress=None):
+    """The whole pipeline of ``hzd-pin optimize``: ``(problem, OptimizationResult)``.
+
+    Cold start (``init`` None): :func:`initial_decision_vector`, :func:`restore_feasibility`,
+    then, when a stability bound is set, first the most efficient gait without it and then
+    the bound from there (the bound alone from a cold start stalls).  Warm start: the gait
+    file ``init`` (any speed, either ground) through :func:`decision_vector_from_gait`.
+    """
+    from dataclasses import replace
+
+    problem = GaitProblem(robot, ground, speed, options)
+    if init is not None:
+        return problem, optimize_gait(problem, decision_vector_from_gait(problem, init), progress=progress)
+    if problem.kind == "compliant":
+        # rigid ground first, then continue to the compliant ground from that gait (measured:
+        # the compliant feasibility phase stalls from the heuristic start; from the rigid
+        # optimum it converges in ~16 iterations)
+        from .ground import RigidGround
+
+        if progress is not None:
+            progress({"message": "rigid ground first (homotopy to compliant ground)"})
+        rigid, rigid_result = solve(robot, RigidGround("rigid", ground.mu), speed, replace(options, max_floquet=None),
+                                    progress=progress)
+        if rigid_result.success:
+            L = rigid.layout
+            x_r = rigid_result.x
+            x0 = _convert(problem, x_r[L.alpha_ssp].reshape(4, 7), x_r[L.alpha_flight].reshape(4, 7), x_r[L.z_ssp],
+                          x_r[L.z_flight], x_r[L.t_ssp], x_r[L.t_flight], *rigid.normalisation(x_r))
+            if progress is not None:
+                progress({"message": "compliant ground from the rigid gait"})
+            first = optimize_gait(GaitProblem(robot, ground, speed, replace(options, max_floquet=None)), x0,
+                                  progress=progress)
+            if options.max_floquet is None:
+                return problem, first
+            if progress is not None:
+                progress({"message": f"with max |Lambda| <= {options.max_floquet}"})
+            return problem, optimize_gait(problem, first.x if first.success else x0, progress=progress)
+    x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
+    if options.max_floquet is not None:
+        if progress is not None:
+            progress({"message": "stage 1: the most efficient gait without the stability bound"})
+        free = GaitProblem(robot, ground, speed, replace(options, max_floquet=None))
+        first = optimize_gait(free, x0, progress=progress)
+        if first.success:
+            x0 = first.x
+        if progress is not None:
+            progress({"message": f"stage 2: with max |Lambda| <= {options.max_floquet}"})
+    return problem, optimize_gait(problem, x0, progress=progress)
