@@ -91,3 +91,27 @@ def test_feasibility_restoration_converges_from_the_cold_start(robot):
     prob = GaitProblem(robot, load_ground("rigid"), 2.0)
     x1 = restore_feasibility(prob, initial_decision_vector(prob), max_iterations=10)
     assert violations(prob, x1)[0] < 1e-8
+
+
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parent.parent / "gaits"
+
+
+@pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
+def test_optimizing_from_a_bundled_gait_returns_it(robot, name):
+    """Fixed point: the bundled gait's own decision vector is a converged solution."""
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import decision_vector_from_gait, optimize_gait
+
+    path = BUNDLED / f"{name}.json"
+    if not path.exists():
+        pytest.skip(f"{path.name} is not bundled")
+    gait = load_gait(path)
+    from hzd_pin.ground import ground_from_dict
+
+    problem = GaitProblem(robot, ground_from_dict(gait.ground, name=name), gait.speed,
+                          OptimizationOptions(max_floquet=gait.solver["max_floquet"], max_iterations=15))
+    x = decision_vector_from_gait(problem, gait)
+    result = optimize_gait(problem, x)
+    assert result.success, result.worst_constraints
+    assert result.iterations <= 15
+    assert result.cot == pytest.approx(gait.cost_of_transport, rel=2e-2)
