@@ -17,6 +17,7 @@ from .gait_builder import cost_of_transport
 from .ground import ground_from_dict
 from .optimization import GaitProblem, OptimizationOptions, _constraint_names, decision_vector_from_gait
 from .robot import FiveLinkRobot
+from .floquet import FloquetResult
 from .stability import floquet_finite_difference, floquet_variational
 from .step import HybridRunner
 
@@ -68,7 +69,11 @@ def check_gait(path) -> dict:
         floquet, step = None, None
     if step is not None:
         periodicity = float(np.abs(step.z_next - z_s).max() / max(np.abs(z_s).max(), 1.0))
-        fd = floquet_finite_difference(run, step.z_flight_minus)
+        try:
+            fd = floquet_finite_difference(run, step.z_flight_minus)
+        except ValueError as exc:  # a perturbed step fails: the orbit is at the edge of its domain
+            failures.append(f"finite-difference Poincare map: {exc}")
+            fd = FloquetResult(np.array([np.nan]), float("nan"), complex("nan"), float("nan"), "failed")
         cot = cost_of_transport(run, step)["cost_of_transport"]
         report.update({
             "periodicity_error": periodicity, "t_ssp": step.t_ssp, "t_flight": step.t_flight,

@@ -43,12 +43,15 @@ from .transitions import inelastic_impact
 __all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "solve", "restore_feasibility",
            "initial_decision_vector", "decision_vector_from_gait", "gait_from_solution", "violations", "METHODS"]
 
-CONSTRAINT_SAMPLES = 30  # samples per phase of the path constraints h1..h10
+CONSTRAINT_SAMPLES = 30  # samples per phase of the path constraints h1..h10 (cosine-spaced)
 WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
 FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
 FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
+# m/s; the landing foot must approach the ground: at zero speed the landing is grazing (the
+# guard's rate vanishes), the saltation matrix is undefined and perturbed steps miss the ground
+MIN_TOUCHDOWN_SPEED = 0.05
 GAIT_FILE_RTOL = 1e-12  # integrator tolerance of the orbit written to a gait file
 FILE_POLISH_ITERATIONS, FILE_POLISH_TOLERANCE = 6, 1e-9  # projected Newton at GAIT_FILE_RTOL before writing
 # trust-constr starts from the restored (feasible to ~1e-10) point, so a small initial barrier
@@ -168,7 +171,9 @@ class GaitProblem:
                 return Segment(False, sol.message)
             n = phase.dim
             phi = sol.y[n:, -1].reshape(n, n) if variational else None
-            times = np.linspace(0.0, duration, CONSTRAINT_SAMPLES)
+            # cosine spacing: dense at both ends, where the cone and the clearances are tight
+            # (take-off: F_z -> 0 while the Silva spring still pulls)
+            times = 0.5 * duration * (1.0 - np.cos(np.linspace(0.0, np.pi, CONSTRAINT_SAMPLES)))
             states = sol.sol(times).T[:, :n]
             samples = np.concatenate([self._path_constraints(run, which, z) for z in states])
             t_w, w = _gauss_legendre_times(duration)
@@ -301,7 +306,7 @@ class GaitProblem:
         if self.kind == "compliant":
             res.append((dqs0 * xd_n - dqf1[swap] * z_f_end[3]) / 0.1)
             touchdown = run.ssp.contact(z_s0).deformation[3]  # penetration rate at touchdown
-            extra = [touchdown / 0.1]
+            extra = [(touchdown - MIN_TOUCHDOWN_SPEED) / 0.1]
         else:
             fs = run.flight.full_state(z_f_end)
             v_plus, impulse = inelastic_impact(self.robot, fs.q, fs.v, run.flight.swing_foot)
@@ -377,7 +382,7 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
           + [f"hybrid invariance landing qdot_b[{i}]" for i in range(4)])
     ineq = ([f"{n} (SSP sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in SSP_CONSTRAINTS]
             + [f"{n} (flight sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in FLIGHT_CONSTRAINTS])
-    ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate"])
+    ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate >= 0.05 m/s"])
     if problem.options.max_floquet is not None:
         ineq.append("h_Lambda max |Floquet multiplier|")
     return eq, ineq

@@ -47,7 +47,8 @@ STATUS = {
     "integration_failure": "the integrator failed",
 }
 MIN_PHASE_DURATION = 1e-6  # s; a phase shorter than this is a failed touchdown, not a step
-TOUCHDOWN_TOLERANCE = 1e-12  # relative round-off of the take-off guard at a touchdown state
+TOUCHDOWN_TOLERANCE = 1e-12  # relative round-off of the rigid normal force at a touchdown state
+TOUCHDOWN_GAP = 1e-4  # m; a compliant "touchdown" with the foot higher than this above the ground is refused
 # exceptions that a map, guard or integrator raises at a state where it is undefined; they
 # become failed steps (GrazingError is a ValueError; solve_ivp raises RuntimeError)
 ERRORS_AS_FAILURES = (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError)
@@ -229,11 +230,17 @@ class HybridRunner:
             s = phase.constraint.phase(y[0])
             return (s - lo) * (hi - s)
 
+        armed = {"on": not isinstance(phase, CompliantStance)}
+
         def masked_guard(t, y):
             # A phase starts on (compliant SSP) or next to its guard surface; round-off in the
-            # first instants must not fake a crossing: the guard is masked for GUARD_MASK s.
+            # first instants must not fake a crossing: the guard is masked for GUARD_MASK s, and
+            # the compliant take-off guard only arms once the foot is in the ground (a perturbed
+            # landing may leave it a hair above the surface, moving in)
             g = guard(y[:phase.dim])
-            return g if t > GUARD_MASK else abs(g) + GUARD_MASK
+            if not armed["on"] and g > 0.0:
+                armed["on"] = True
+            return g if (t > GUARD_MASK and armed["on"]) else abs(g) + GUARD_MASK
 
         events = [_event(masked_guard, -1.0),
                   _event(lambda t, y: phase.com_height(y[:phase.dim]) - opts.min_com_height, -1.0),
@@ -302,7 +309,7 @@ class HybridRunner:
         if failure:
             self._fail(res, failure)
             return
-        if self.ssp.takeoff_guard(z0) < -self._guard_tolerance() or self._leaving_at_touchdown(z0):
+        if self._not_a_touchdown(z0):
             self._fail(res, "takeoff_at_touchdown")
             return
         events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
@@ -345,9 +352,14 @@ class HybridRunner:
             res.salt_landing = self.saltation_landing(res.z_flight_minus)
         res.success, res.status, res.message = True, "ok", STATUS["ok"]
 
-    def _guard_tolerance(self) -> float:
-        """Round-off allowance of the take-off guard at touchdown (m or N)."""
-        return TOUCHDOWN_TOLERANCE * (1.0 if self.kind == "compliant" else self.mass * 9.81)
+    def _not_a_touchdown(self, z0) -> bool:
+        """Rigid: the normal force would pull.  Compliant: the foot is clearly above the ground,
+        or at/above it and moving away (a foot a hair above the ground and moving into it
+        touches down at once: perturbed landings put it there)."""
+        if not isinstance(self.ssp, CompliantStance):
+            return self.ssp.takeoff_guard(z0) < -TOUCHDOWN_TOLERANCE * self.mass * 9.81
+        dz, dz_dot = self.ssp.contact(z0).deformation[1], self.ssp.contact(z0).deformation[3]
+        return dz < -TOUCHDOWN_GAP or (dz <= 0.0 and dz_dot <= 0.0)
 
     def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status):
         try:
@@ -364,13 +376,6 @@ class HybridRunner:
         if not len(sol.t_events[0]):
             return self._fail(res, timeout_status)
         return sol
-
-    def _leaving_at_touchdown(self, z0) -> bool:
-        """A compliant touchdown whose foot moves out of the ground (dz = 0, dz_dot <= 0)."""
-        if not isinstance(self.ssp, CompliantStance):
-            return False
-        deformation = self.ssp.contact(z0).deformation
-        return deformation[1] <= 0.0 and deformation[3] <= 0.0
 
     @staticmethod
     def _fail(res, status, message=None):
