@@ -79,7 +79,9 @@ class OptimizationOptions:
     method: str = "trust-constr"
     max_iterations: int = 300
     tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
-    constraint_tolerance: float = 1e-6  # accept a point whose scaled max violation is below this
+    # accept a point whose scaled max violation is below this: 10x the noise floor of the residuals
+    # at the optimizer's rtol 1e-9 (measured ~1e-6); the gait file is then polished to 1e-9 at rtol 1e-12
+    constraint_tolerance: float = 1e-5
     max_floquet: float | None = None  # h_Lambda (eq. 23): max |Lambda| <= this; None: unconstrained
     step: StepOptions = field(default_factory=lambda: StepOptions(rtol=1e-9, atol=1e-11))
     verbose: int = 0
