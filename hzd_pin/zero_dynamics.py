@@ -202,45 +202,14 @@ class CompliantStance(_Phase):
         m = self.mass
         return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
 
-    def _partials(self, z, c: ContactState):
-        """d(thetadot)/dz (6,), dd/dz (2, 6), ddeformation/dz (4, 6)."""
-        x, zc, theta, px, pz, sigma = z
-        m, span = self.mass, self.constraint.span
-        P = self.posture(c.s)
-        s_dot = px / (m * span)
-        R = rotation(theta)
-        dth_dx, dth_dsdot, dth_dsigma = self._theta_dot_gradient(P, c.theta_dot, s_dot)
-        dth = np.array([dth_dx, 0.0, 0.0, dth_dsdot / (m * span), 0.0, dth_dsigma])
-        Orho = OMEGA @ P.rho_stance
-        e = Orho * c.theta_dot + P.drho_stance * s_dot
-        # e = Omega rho thetadot + rho' sdot, in the body frame; d_dot = R e
-        de = np.outer(Orho, dth)
-        de[:, 0] += (OMEGA @ P.drho_stance * c.theta_dot + P.ddrho_stance * s_dot) / span
-        de[:, 3] += P.drho_stance / (m * span)
-        dd = np.zeros((2, 6))
-        dd[:, 0] = R @ P.drho_stance / span
-        dd[:, 2] = R @ Orho
-        dd_dot = R @ de
-        dd_dot[:, 2] += R @ (OMEGA @ e)
-        ddef = np.zeros((4, 6))
-        ddef[0] = dd[0]
-        ddef[0, 0] += 1.0
-        ddef[1] = -dd[1]
-        ddef[1, 1] -= 1.0
-        ddef[2] = dd_dot[0]
-        ddef[2, 3] += 1.0 / m
-        ddef[3] = -dd_dot[1]
-        ddef[3, 4] -= 1.0 / m
-        return dth, dd, ddef
-
     def jacobian(self, t, z) -> np.ndarray:
         """Analytic df/dz, (6, 6)."""
         return self.linearization(z)[1]
 
-    def linearization(self, z):
+    def linearization(self, z, with_deformation: bool = False):
         """``(f(z), df/dz)`` in one pass, in scalar arithmetic (the variational equations'
-        inner loop).  Chain rule through the posture's s-derivatives (see :meth:`_partials`,
-        the array form of the same derivation, kept for the guard gradient)."""
+        inner loop): chain rule through the posture's s-derivatives and the planar rotation.
+        With ``with_deformation`` also d[dx, dz, dx_dot, dz_dot]/dz, (4, 6)."""
         x, zc, theta, px, pz, sigma = np.asarray(z, dtype=float).tolist()
         m, span = self.mass, self.constraint.span
         phase = (x - self.constraint.xi_start) / span
@@ -285,7 +254,7 @@ class CompliantStance(_Phase):
         J[5, 0] += d1_x * fx - d0_x * fz
         J[5, 2] += d1_t * fx - d0_t * fz
         f = np.array([px / m, pz / m, th, fx, fz - m * GRAVITY, d1 * fx - d0 * fz])
-        return f, J
+        return (f, J, D) if with_deformation else (f, J)
 
     # ----------------------------------------------------------------- guard
     def com_height(self, z) -> float:
@@ -298,7 +267,7 @@ class CompliantStance(_Phase):
     def takeoff_guard_gradient(self, z) -> np.ndarray:
         """d(guard)/dz, (6,)."""
         c = self.contact(z)
-        _, _, ddef = self._partials(z, c)
+        ddef = self.linearization(z, with_deformation=True)[2]
         if self._guard is _penetration_guard:
             return ddef[1]
         dFz = np.asarray(self.ground.normal.partials(c.deformation[1], c.deformation[3]), dtype=float)
