@@ -96,8 +96,6 @@ def test_feasibility_restoration_converges_from_the_cold_start(robot):
 BUNDLED = __import__("pathlib").Path(__file__).resolve().parent.parent / "gaits"
 
 
-@pytest.mark.xfail(strict=True, reason="known (issue 4 open): the bundled gaits were stall-stopped, not KKT points; "
-                                       "re-optimizing rigid_2.0 lowers its CoT 0.384 -> 0.363 within 15 iterations")
 @pytest.mark.parametrize("name", ["rigid_2.0"])
 def test_optimizing_from_a_bundled_gait_returns_it(robot, name):
     """Fixed point: the bundled gait's own decision vector is a converged solution."""
