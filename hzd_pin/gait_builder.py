@@ -17,7 +17,7 @@ from .gait import Gait, Trajectory, robot_record
 from .robot import GRAVITY
 from .step import HybridRunner, StepResult, sample_step
 
-__all__ = ["cost_of_transport", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
+__all__ = ["cost_of_transport", "phase_work", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
 
 QUADRATURE_PANELS = 200  # per phase; the positive part max(0, P) kinks where a power changes sign
 QUADRATURE_ORDER = 5  # Gauss-Legendre points per panel
@@ -30,14 +30,23 @@ Z_FLIGHT_COORDINATES = ["x_CM [m]", "z_CM [m]", "theta_HAT [rad]", "xdot_CM [m/s
                         "sigma_CM [kg m^2/s]"]
 
 
-def _joint_powers(runner: HybridRunner, phase, sol, dim: int, times: np.ndarray) -> np.ndarray:
+def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = QUADRATURE_PANELS,
+               points: int = QUADRATURE_ORDER) -> tuple[float, float]:
+    """``(positive, negative)`` actuator work (J) of one phase: composite Gauss-Legendre
+    (``panels`` x ``points``) of the joint powers ``u_i qdot_b,i`` (paper signs) on the phase's
+    dense solution ``sol``, positive and negative parts taken joint by joint."""
     robot = runner.robot
     idx, sign = robot.qb_index(1), robot.qb_sign(1)
-    out = np.empty((len(times), 4))
+    nodes, weights = np.polynomial.legendre.leggauss(points)
+    edges = np.linspace(0.0, duration, panels + 1)
+    half = 0.5 * np.diff(edges)
+    times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
+    w = (half[:, None] * weights).ravel()
+    P = np.empty((len(times), 4))
     for k, t in enumerate(times):
-        fs = phase.full_state(sol(t)[:dim])
-        out[k] = fs.tau * sign * fs.v[idx]  # u_i qdot_b,i (paper signs)
-    return out
+        fs = phase.full_state(sol(t)[:phase.dim])
+        P[k] = fs.tau * sign * fs.v[idx]
+    return float(w @ np.maximum(P, 0.0).sum(axis=1)), float(w @ np.minimum(P, 0.0).sum(axis=1))
 
 
 def cost_of_transport(runner: HybridRunner, step: StepResult) -> dict:
@@ -47,17 +56,9 @@ def cost_of_transport(runner: HybridRunner, step: StepResult) -> dict:
     J): positive work summed joint by joint (``sum_i int max(0, u_i qdot_i) dt``), so a
     joint that brakes while another drives is not netted out.
     """
-    nodes, weights = np.polynomial.legendre.leggauss(QUADRATURE_ORDER)
-    positive = negative = 0.0
-    for phase, sol, duration, dim in ((runner.ssp, step.sol_ssp, step.t_ssp, runner.ssp.dim),
-                                      (runner.flight, step.sol_flight, step.t_flight, 6)):
-        edges = np.linspace(0.0, duration, QUADRATURE_PANELS + 1)
-        half = 0.5 * np.diff(edges)
-        times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
-        w = (half[:, None] * weights).ravel()
-        P = _joint_powers(runner, phase, sol, dim, times)
-        positive += float(w @ np.maximum(P, 0.0).sum(axis=1))
-        negative += float(w @ np.minimum(P, 0.0).sum(axis=1))
+    ssp = phase_work(runner, runner.ssp, step.sol_ssp, step.t_ssp)
+    flight = phase_work(runner, runner.flight, step.sol_flight, step.t_flight)
+    positive, negative = ssp[0] + flight[0], ssp[1] + flight[1]
     weight = runner.robot.mass * GRAVITY
     return {"cost_of_transport": positive / (weight * step.step_length),
             "positive_work": positive, "negative_work": negative}

@@ -34,6 +34,7 @@ import numpy as np
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
 from .floquet import floquet_multipliers, monodromy_from_pieces
+from .gait_builder import phase_work
 from .posture import SWING_TERMS
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
@@ -99,14 +100,6 @@ class Segment:
     negative_work: float = 0.0
     sol: object = None
     phi: np.ndarray | None = None  # fundamental matrix over the segment (with the Floquet constraint)
-
-
-def _gauss_legendre_times(duration: float):
-    nodes, weights = np.polynomial.legendre.leggauss(WORK_POINTS)
-    edges = np.linspace(0.0, duration, WORK_PANELS + 1)
-    half = 0.5 * np.diff(edges)
-    times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
-    return times, (half[:, None] * weights).ravel()
 
 
 class GaitProblem:
@@ -178,16 +171,10 @@ class GaitProblem:
             times = 0.5 * duration * (1.0 - np.cos(np.linspace(0.0, np.pi, CONSTRAINT_SAMPLES)))
             states = sol.sol(times).T[:, :n]
             samples = np.concatenate([self._path_constraints(run, which, z) for z in states])
-            t_w, w = _gauss_legendre_times(duration)
-            P = np.array([self._joint_power(phase, sol.sol(t)) for t in t_w])
-            return Segment(True, "ok", sol.y[:n, -1], samples, float(w @ np.maximum(P, 0.0).sum(axis=1)),
-                           float(w @ np.minimum(P, 0.0).sum(axis=1)), sol, phi)
+            positive, negative = phase_work(run, phase, sol.sol, duration, WORK_PANELS, WORK_POINTS)
+            return Segment(True, "ok", sol.y[:n, -1], samples, positive, negative, sol, phi)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
-
-    def _joint_power(self, phase, z) -> np.ndarray:
-        fs = phase.full_state(z[:phase.dim])
-        return fs.tau * self.robot.qb_sign(1) * fs.v[self.robot.qb_index(1)]
 
     def _path_constraints(self, run: HybridRunner, which: str, z) -> list:
         """h at one sample, scaled to O(1), feasible when >= 0 (eqs. 21-22)."""

@@ -283,13 +283,6 @@ class CompliantStance(_Phase):
         q, v = self._lift(z[0], z[1], z[2], xd, zd, c.theta_dot, P)
         return self._full_order(q, v, P, xd, c.force[0] / m, c.force)
 
-    @staticmethod
-    def from_flight(z_flight, mass: float) -> np.ndarray:
-        """z_s from flight coordinates (velocities -> momenta)."""
-        z = np.array(z_flight, dtype=float)
-        z[3:5] *= mass
-        return z
-
 
 class Flight(_Phase):
     """Flight zero dynamics, z_f = [x, z, theta, xdot, zdot, sigma] ([53, eq. 9.18]).
