@@ -15,11 +15,12 @@ import numpy as np
 from .gait import check_urdf_matches, load_gait, resolve_urdf_path, verify_gait_physics
 from .gait_builder import cost_of_transport
 from .ground import ground_from_dict
-from .optimization import GaitProblem, OptimizationOptions, _constraint_names, decision_vector_from_gait
+from .optimization import (GAIT_FILE_RTOL, GaitProblem, OptimizationOptions, _constraint_names,
+                           decision_vector_from_gait)
 from .robot import FiveLinkRobot
 from .floquet import FloquetResult
 from .stability import floquet_finite_difference, floquet_variational
-from .step import HybridRunner
+from .step import HybridRunner, StepOptions
 
 __all__ = ["check_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL"]
 
@@ -40,7 +41,11 @@ def check_gait(path) -> dict:
     check_urdf_matches(gait, robot)
     ground = ground_from_dict(gait.ground, name=gait.ground.get("kind", "ground"))
     max_floquet = gait.solver.get("max_floquet")
-    problem = GaitProblem(robot, ground, gait.speed, OptimizationOptions(max_floquet=max_floquet))
+    # re-simulated at the tolerance the file was written with (the optimizer's rtol 1e-9 leaves
+    # ~1e-6 of integration error in the scaled residuals, a tenth of CONSTRAINT_TOL)
+    problem = GaitProblem(robot, ground, gait.speed,
+                          OptimizationOptions(max_floquet=max_floquet,
+                                              step=StepOptions(rtol=GAIT_FILE_RTOL, atol=GAIT_FILE_RTOL)))
     x = decision_vector_from_gait(problem, gait)
     out = problem.evaluate(x)
     names_eq, names_in = _constraint_names(problem)

@@ -6,7 +6,7 @@ parameter, gait file of another version, ...) is raised as a subclass of
 to do.  The CLI turns these into one line on stderr and a non-zero exit.
 """
 
-__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError", "OutputError"]
+__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError", "SimulationFormatError", "OutputError"]
 
 
 class HzdPinError(Exception):
@@ -27,6 +27,10 @@ class GroundModelError(HzdPinError, ValueError):
 
 class GaitFormatError(HzdPinError):
     """A gait file is not a valid ``hzd-pin.gait`` file of a supported version."""
+
+
+class SimulationFormatError(HzdPinError):
+    """A file is not a valid ``hzd-pin.sim`` simulation (``SIM.npz``) of a supported version."""
 
 
 class OutputError(HzdPinError):

@@ -32,13 +32,11 @@ bundled robot (all joints about ``+y``) the two coincide.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import hashlib
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -46,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_open
 from .errors import GaitFormatError, GroundModelError
 from .ground import ground_from_dict
 
@@ -104,7 +103,6 @@ _SCALAR_KEYS = ("speed", "step_length", "t_ssp", "t_flight", "cost_of_transport"
 _POSITIVE_KEYS = ("t_ssp", "t_flight")  # durations of phases that hold >= 200 samples each
 _OBJECT_KEYS = ("robot", "ground", "floquet", "parameters", "solver")
 JSON_INDENT = "  "  # two spaces per nesting level in the written file
-NEW_FILE_MODE = 0o644  # permissions of a newly created gait file (rw-r--r--)
 
 
 # ----------------------------------------------------------------------------------------
@@ -604,25 +602,6 @@ def _iter_json(value, where: str, level: int = 0):
         yield _json_scalar(value, where)
 
 
-@contextlib.contextmanager
-def _atomic_target(path: Path):
-    """Yield an open text file next to ``path``; move it onto ``path`` only if the block
-    succeeds.  On any exception the temporary file is removed and ``path`` is untouched."""
-    mode = path.stat().st_mode & 0o777 if path.exists() else NEW_FILE_MODE
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with open(fd, "w", encoding="utf-8", newline="\n") as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def save_gait(gait: Gait, path) -> Path:
     """Write a gait file: UTF-8 JSON, atomically.
 
@@ -652,7 +631,7 @@ def save_gait(gait: Gait, path) -> Path:
     """
     text_chunks = _iter_json(gait_to_dict(gait), "")
     path = Path(path)
-    with _atomic_target(path) as fh:
+    with atomic_open(path) as fh:
         for chunk in text_chunks:
             fh.write(chunk)
         fh.write("\n")

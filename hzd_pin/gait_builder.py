@@ -31,10 +31,11 @@ Z_FLIGHT_COORDINATES = ["x_CM [m]", "z_CM [m]", "theta_HAT [rad]", "xdot_CM [m/s
 
 
 def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = QUADRATURE_PANELS,
-               points: int = QUADRATURE_ORDER) -> tuple[float, float]:
+               points: int = QUADRATURE_ORDER, exact: bool = True) -> tuple[float, float]:
     """``(positive, negative)`` actuator work (J) of one phase: composite Gauss-Legendre
     (``panels`` x ``points``) of the joint powers ``u_i qdot_b,i`` (paper signs) on the phase's
-    dense solution ``sol``, positive and negative parts taken joint by joint."""
+    dense solution ``sol``, positive and negative parts taken joint by joint.  ``exact``: the
+    postures from Pinocchio, else from the phase's Chebyshev table (equal to ~1e-13, faster)."""
     robot = runner.robot
     idx, sign = robot.qb_index(1), robot.qb_sign(1)
     nodes, weights = np.polynomial.legendre.leggauss(points)
@@ -44,7 +45,7 @@ def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = 
     w = (half[:, None] * weights).ravel()
     P = np.empty((len(times), 4))
     for k, t in enumerate(times):
-        fs = phase.full_state(sol(t)[:phase.dim])
+        fs = phase.full_state(sol(t)[:phase.dim], exact=exact)
         P[k] = fs.tau * sign * fs.v[idx]
     return float(w @ np.maximum(P, 0.0).sum(axis=1)), float(w @ np.minimum(P, 0.0).sum(axis=1))
 

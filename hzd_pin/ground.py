@@ -65,10 +65,8 @@ arrays accordingly.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import tempfile
 import textwrap
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields
@@ -77,7 +75,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import GroundModelError, OutputError
+from .atomic import atomic_open
+from .errors import GroundModelError
 
 try:  # Python >= 3.11
     import tomllib
@@ -136,7 +135,6 @@ HERTZ_NU = 1.5  # Hertz exponent of a point (sphere) pressed into a flat elastic
 PACKAGED_GROUNDS_DIR = Path(__file__).parent / "grounds"  # the packaged *.toml ground files
 
 
-NEW_FILE_MODE = 0o666  # before the umask, like open(): written files are readable by others
 SURFACE_LIMIT_DZ = 1e-300  # m; "dz -> 0+": inside the contact branch, negligible in every term
 EXP_ARGUMENT_LIMIT = 700.0  # exp(700) ~ 1e304: the scalar path saturates instead of raising OverflowError
 
@@ -474,6 +472,13 @@ class SilvaTangential(_Law):
         """Fast scalar path: ``(Fx, dFx/d dx, dFx/d dz, dFx/d dx_dot)``, same values as above."""
         if not dz > 0.0:
             return 0.0, 0.0, 0.0, 0.0
+        c = self.damping_coefficient
+        return -(self.K * dx + c * dz * dx_dot), -self.K, -c * dx_dot, -c * dz
+
+    def in_contact(self, dx: float, dz: float, dx_dot: float):
+        """The contact branch continued to every ``dz`` (no switch at ``dz = 0``): ``(Fx, dFx/d
+        dx, dFx/d dz, dFx/d dx_dot)``.  Smooth through the surface, for quantities defined as
+        limits from inside the contact (at touchdown and take-off)."""
         c = self.damping_coefficient
         return -(self.K * dx + c * dz * dx_dot), -self.K, -c * dx_dot, -c * dz
 
@@ -893,34 +898,9 @@ def ground_toml_text(ground, provenance=None, description=None, comment=None) ->
     return "\n".join(lines) + "\n"
 
 
-@contextlib.contextmanager
-def _atomic_path(path):
-    """Yield a temporary path next to ``path``; on success move it onto ``path`` (os.replace)."""
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise OutputError(f"cannot write {path}: directory {path.parent} does not exist")
-    if path.is_dir():
-        raise OutputError(f"cannot write {path}: it is a directory")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, NEW_FILE_MODE & ~umask)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def _atomic_write_text(path, text: str) -> Path:
-    with _atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
+    with atomic_open(path) as fh:
+        fh.write(text)
     return Path(path)
 
 

@@ -1,4 +1,4 @@
-"""Gait optimization: the problem of eq. (24) by multiple shooting, solved with trust-constr.
+"""Gait optimization: the problem of eq. (24) by multiple shooting, solved with SLSQP or trust-constr.
 
 ``min CoT(x_opt)  s.t.  g(x_opt) = 0,  h(x_opt) >= 0``  with the decision vector of eq. (18)
 (:class:`hzd_pin.shooting.ShootingLayout`).  Each evaluation integrates the two phases as
@@ -14,11 +14,24 @@ Equalities ``g``:
   landing; on rigid ground, the post-impact rates of the 7-DoF impact);
 * ``g2`` speed, ``g3`` take-off guard, ``g4`` landing guard (eqs. 19-20).
 
-Inequalities ``h`` at every sample of both segments (eqs. 21-22): ``F_1z >= 0``, friction
+Inequalities ``h`` over every cell of both segments (eqs. 21-22; minima between grid points): ``F_1z >= 0``, friction
 cone ``mu F_1z - |F_1x| >= 0``, stance foot not above the ground in the SSP (compliant), swing
 foot clear, knees not hyperextended, both feet clear in flight; on rigid ground the landing
 impulse pushes and lies in the friction cone; on compliant ground the foot moves into the
 ground at touchdown.
+
+Contact ends (:meth:`GaitProblem.endpoint_rows`).  Where a guard or continuity forces a
+path constraint to 0 -- ``F_z`` at take-off (g3), the stance foot at the surface at touchdown
+and take-off on compliant ground, the trailing foot at take-off, the leading foot at landing
+-- the row would be ``0 >= 0`` at the solution, or a pair ``+-F_x >= 0``: inequalities with
+no interior, which stall an interior-point method.  Those rows are left out of the samples and
+replaced by what the cone needs *near* the end: ``F_x = 0`` at take-off (an equality), and
+the cone on the force *rates* at the contact ends, ``mu |dF_z/dt| >= |dF_x/dt|``.  Where the
+normal law starts with zero slope (exponential and Hertz laws with ``nu > 1``:
+``F_z ~ dz**nu``) while Silva's tangential spring grows linearly, that cone is the equality
+``dF_x/dt = 0`` (to first order the foot does not slide relative to the ground as it lands
+or leaves); where the normal force starts infinitely steep (Silva's ``dz**0.9`` damping) it
+holds by itself and no row is added.
 
 Derivatives are forward differences that exploit the shooting structure: a variable of the
 SSP block (alpha_s, z_s+, t_s) re-integrates only the SSP segment, one of the flight block
@@ -35,7 +48,7 @@ from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
 from .floquet import floquet_multipliers, monodromy_from_pieces
 from .gait_builder import phase_work
-from .posture import SWING_TERMS
+from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
 from .step import HybridRunner, StepOptions
@@ -44,7 +57,12 @@ from .transitions import inelastic_impact
 __all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "solve", "restore_feasibility",
            "initial_decision_vector", "decision_vector_from_gait", "gait_from_solution", "violations", "METHODS"]
 
-CONSTRAINT_SAMPLES = 30  # samples per phase of the path constraints h1..h10 (cosine-spaced)
+# path constraints h1..h10: each phase is cut into CONSTRAINT_CELLS equal cells, each of CELL_POINTS
+# grid intervals; a row is the minimum of one constraint over one cell, refined between grid
+# points by the vertex of the parabola through the smallest value and its neighbours (the
+# constraint then holds between samples too -- measured on a compliant SSP: the refined minimum
+# is within 1.4e-5 m g of the minimum over a 20000-point grid, below it, i.e. conservative)
+CONSTRAINT_CELLS, CELL_POINTS = 30, 4
 WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
 FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
@@ -54,6 +72,7 @@ FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
 # guard's rate vanishes), the saltation matrix is undefined and perturbed steps miss the ground
 MIN_TOUCHDOWN_SPEED = 0.05
 GAIT_FILE_RTOL = 1e-12  # integrator tolerance of the orbit written to a gait file
+ORBIT_RESOLVE_ABOVE = 1e-10  # |P(z) - z| of the polished point above which the file's orbit is re-solved
 FILE_POLISH_ITERATIONS, FILE_POLISH_TOLERANCE = 6, 1e-9  # projected Newton at GAIT_FILE_RTOL before writing
 # trust-constr starts from the restored (feasible to ~1e-10) point, so a small initial barrier
 # parameter does not throw it back into the interior: measured on rigid 2 m/s, 60 iterations
@@ -64,12 +83,32 @@ TRUST_CONSTR_OPTIONS = {"initial_tr_radius": 1.0, "initial_barrier_parameter": 1
 # removes the rest: measured, it converges quadratically from 3e-2); trust-constr otherwise
 # creeps to max_iterations
 STALL_WINDOW, STALL_RTOL, STALL_VIOLATION = 15, 1e-3, 0.1
+# SLSQP creeps along the constraints (measured, rigid 2 m/s: 0.5 % per 15 iterations for 80+
+# iterations): a stall is less than 0.5 % over 20 iterations
+SLSQP_STALL_WINDOW, SLSQP_STALL_RTOL = 20, 5e-3
+WARM_FLOQUET_SLACK = 0.1  # a warm start this close to the Floquet bound goes straight to stage 2
+WARM_RESTORE_ABOVE = 1e-3  # scaled violation of a warm start above which feasibility is restored first
+# SLSQP safeguards: the best iterate is the most efficient one within BEST_VIOLATION (the polish
+# converges quadratically from there); the run stops when DIVERGED_WINDOW iterations in a row
+# are beyond DIVERGED_VIOLATION after a best iterate exists
+BEST_VIOLATION, DIVERGED_VIOLATION, DIVERGED_WINDOW = 0.05, 1.0, 8
 POLISH_ITERATIONS = 60  # projected-Newton feasibility polish after the optimizer (restore_feasibility)
 SSP_CONSTRAINTS = ("h1 normal force", "h2 friction cone, F_x <= mu F_z", "h2 friction cone, -F_x <= mu F_z",
                    "h3 stance foot in ground", "h4 swing foot clear", "h5 stance knee", "h6 swing knee")
 FLIGHT_CONSTRAINTS = ("h7 knee 1", "h8 knee 2", "h9 trailing foot clear", "h10 leading foot clear")
 RIGID_IMPACT_CONSTRAINTS = ("landing impulse normal", "landing impulse friction cone, P_x <= mu P_z",
                             "landing impulse friction cone, -P_x <= mu P_z")
+# which path rows a contact end forces to zero (left out there; see endpoint_rows)
+DEGENERATE_ROWS = {
+    ("rigid", "ssp", "start"): (), ("rigid", "ssp", "end"): SSP_CONSTRAINTS[:3],
+    ("compliant", "ssp", "start"): SSP_CONSTRAINTS[:4], ("compliant", "ssp", "end"): SSP_CONSTRAINTS[:3],
+    "flight start": ("h9 trailing foot clear",), "flight end": ("h10 leading foot clear",),
+}
+FORCE_RATE_SCALE = 0.01  # s; force rates in units of m g per 10 ms
+RATE_FD_STEP = 1e-6  # s; rigid ground: central difference of the contact force along the flow
+# N/m; dF_z/d dz at dz = SURFACE_LIMIT_DZ (1e-300 m) classifies how a normal law starts: below
+# ONSET_ZERO it starts flat (dz**nu, nu > 1: 1e-300**0.14 ~ 1e-43), above ONSET_INFINITE infinitely steep
+ONSET_ZERO, ONSET_INFINITE = 1e-6, 1e20
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
@@ -77,8 +116,11 @@ RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the
 class OptimizationOptions:
     """Solver settings (defaults in one place)."""
 
-    method: str = "trust-constr"
-    max_iterations: int = 300
+    # SLSQP by default -- measured on rigid ground at 2 m/s from the same cold start: SLSQP 60
+    # iterations to CoT 0.184 (feasible after the polish); trust-constr 115 iterations to 0.406,
+    # still 5e-3 infeasible (its interior point creeps along the many active path constraints)
+    method: str = "SLSQP"
+    max_iterations: int = 200
     tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
     # accept a point whose scaled max violation is below this: 10x the noise floor of the residuals
     # at the optimizer's rtol 1e-9 (measured ~1e-6); the gait file is then polished to 1e-9 at rtol 1e-12
@@ -122,6 +164,7 @@ class GaitProblem:
         self.layout = ShootingLayout(2 if self.kind == "rigid" else 6)
         self.mass = robot.mass
         self._cache: dict = {}
+        self._postures = PostureCache()  # the base phases' tables survive a Jacobian sweep
         self.evaluations = 0
         m = self.mass
         L = self.layout
@@ -131,6 +174,36 @@ class GaitProblem:
         self.x_scale[L.z_ssp] = [0.05, 20.0] if self.kind == "rigid" else [0.05, 0.05, 0.05, m * 0.2, m * 0.2, 0.5]
         self.x_scale[L.z_flight] = [0.05, 0.05, 0.05, 0.2, 0.2, 0.5]
         self.x_scale[[L.t_ssp, L.t_flight]] = 0.05
+        self._dropped = {which: self._dropped_rows(which, names)
+                         for which, names in (("ssp", SSP_CONSTRAINTS), ("flight", FLIGHT_CONSTRAINTS))}
+        self._onset = self._onset_kinds()
+
+    def _dropped_rows(self, which: str, names) -> dict:
+        """``{0: rows, -1: rows}``: indices of the path rows a contact end forces to zero at the
+        phase's first / last instant (left out there; see :meth:`endpoint_rows`)."""
+        out = {}
+        for k, end in ((0, "start"), (-1, "end")):
+            dropped = set(DEGENERATE_ROWS.get((self.kind, which, end), DEGENERATE_ROWS.get(f"{which} {end}", ())))
+            if (self.kind, which, end) == ("compliant", "ssp", "end") and self._penetration_takeoff():
+                dropped.add("h3 stance foot in ground")  # F_z = 0 exactly at the surface: the foot is there
+            out[k] = np.array([i for i, name in enumerate(names) if name in dropped], dtype=int)
+        return out
+
+    def _penetration_takeoff(self) -> bool:
+        from .zero_dynamics import TAKEOFF_GUARDS, _penetration_guard
+
+        return self.kind == "compliant" and TAKEOFF_GUARDS[type(self.ground.normal)] is _penetration_guard
+
+    def _onset_kinds(self) -> dict:
+        """How the friction cone constrains the force rates at each contact end:
+        ``"equality"`` (dF_x/dt = 0), ``"cone"`` (two rate inequalities) or ``None``."""
+        if self.kind == "rigid":
+            return {"touchdown": None, "takeoff": "cone"}  # after the impact F_z > 0; at take-off F_z -> 0 linearly
+        from .ground import SURFACE_LIMIT_DZ
+
+        slope = float(self.ground.normal.partials(SURFACE_LIMIT_DZ, 1.0)[0])  # dF_z/d dz at dz -> 0+, N/m
+        surface = "equality" if slope < ONSET_ZERO else (None if slope > ONSET_INFINITE else "cone")
+        return {"touchdown": surface, "takeoff": surface if self._penetration_takeoff() else "cone"}
 
     # ------------------------------------------------------------- structure
     def normalisation(self, x):
@@ -142,7 +215,7 @@ class GaitProblem:
         L = self.layout
         xi_s, xi_f = self.normalisation(x)
         return HybridRunner(self.robot, x[L.alpha_ssp].reshape(4, 7), x[L.alpha_flight].reshape(4, 7),
-                            xi_s, xi_f, self.ground, self.options.step)
+                            xi_s, xi_f, self.ground, self.options.step, postures=self._postures)
 
     def blocks(self):
         """Indices of the variables that move only the SSP, only the flight, or both."""
@@ -166,15 +239,30 @@ class GaitProblem:
                 return Segment(False, sol.message)
             n = phase.dim
             phi = sol.y[n:, -1].reshape(n, n) if variational else None
-            # cosine spacing: dense at both ends, where the cone and the clearances are tight
-            # (take-off: F_z -> 0 while the Silva spring still pulls)
-            times = 0.5 * duration * (1.0 - np.cos(np.linspace(0.0, np.pi, CONSTRAINT_SAMPLES)))
-            states = sol.sol(times).T[:, :n]
-            samples = np.concatenate([self._path_constraints(run, which, z) for z in states])
-            positive, negative = phase_work(run, phase, sol.sol, duration, WORK_PANELS, WORK_POINTS)
+            times = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
+            values = np.array([self._path_constraints(run, which, z) for z in sol.sol(times).T[:, :n]])
+            samples = self._cell_minima(which, values)
+            positive, negative = phase_work(run, phase, sol.sol, duration, WORK_PANELS, WORK_POINTS, exact=False)
             return Segment(True, "ok", sol.y[:n, -1], samples, positive, negative, sol, phi)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
+
+    def _cell_minima(self, which: str, values) -> np.ndarray:
+        """Rows of the path constraints from their values on the phase grid, (G+1, n_rows):
+        the minimum over each cell, with the parabolic vertex between grid points (see
+        CONSTRAINT_CELLS); cell-major, flattened."""
+        values = np.array(values, dtype=float)
+        for k, rows in self._dropped[which].items():
+            values[k, rows] = np.inf  # forced to 0 by a contact end: not a constraint there
+        refined = values.copy()
+        left, mid, right = values[:-2], values[1:-1], values[2:]
+        with np.errstate(invalid="ignore"):
+            curvature = left - 2.0 * mid + right
+            local_min = (mid <= left) & (mid <= right) & (curvature > 0.0) & np.isfinite(curvature)
+            vertex = mid - (right - left) ** 2 / (8.0 * np.where(local_min, curvature, 1.0))
+        refined[1:-1] = np.where(local_min, np.minimum(mid, vertex), mid)
+        cells = [refined[c * CELL_POINTS:(c + 1) * CELL_POINTS + 1].min(axis=0) for c in range(CONSTRAINT_CELLS)]
+        return np.concatenate(cells)
 
     def _path_constraints(self, run: HybridRunner, which: str, z) -> list:
         """h at one sample, scaled to O(1), feasible when >= 0 (eqs. 21-22)."""
@@ -200,7 +288,7 @@ class GaitProblem:
                     -stance_z / 0.01, (swing_z - FOOT_CLEARANCE) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
         stance_foot, swing_foot = run.flight.foot_positions(z)
         q_b = run.vc_flight.reference(z[0])[0]
-        return [q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01 + 1e-9, (swing_foot[1] - FOOT_CLEARANCE) / 0.01]
+        return [q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01, (swing_foot[1] - FOOT_CLEARANCE) / 0.01]
 
     # ------------------------------------------------------------ evaluation
     def evaluate(self, x, segments=None) -> dict:
@@ -234,10 +322,67 @@ class GaitProblem:
     @property
     def sizes(self):
         n_s = self.layout.n_ssp
-        n_eq = 6 + n_s + 3 + 16
-        n_path = CONSTRAINT_SAMPLES * (len(SSP_CONSTRAINTS) + len(FLIGHT_CONSTRAINTS))
-        n_in = n_path + (len(RIGID_IMPACT_CONSTRAINTS) if self.kind == "rigid" else 1) + (self.options.max_floquet is not None)
+        rows_eq, rows_in = self.endpoint_names()
+        n_eq = 6 + n_s + 3 + 16 + len(rows_eq)
+        n_path = CONSTRAINT_CELLS * (len(SSP_CONSTRAINTS) + len(FLIGHT_CONSTRAINTS))
+        n_in = (n_path + len(rows_in) + (len(RIGID_IMPACT_CONSTRAINTS) if self.kind == "rigid" else 1)
+                + (self.options.max_floquet is not None))
         return n_eq, n_in
+
+    # ----------------------------------------------------------- contact ends
+    def endpoint_names(self) -> tuple[list, list]:
+        """Names of the contact-end rows (equalities, inequalities) of :meth:`endpoint_rows`."""
+        eq = ["take-off tangential force F_1x = 0"]
+        ineq = []
+        for end in ("touchdown", "takeoff"):
+            label = "touchdown" if end == "touchdown" else "take-off"
+            if self._onset[end] == "equality":
+                eq.append(f"{label} tangential force rate dF_1x/dt = 0")
+            elif self._onset[end] == "cone":
+                ineq += [f"{label} friction cone on rates, dF_1x/dt <= mu |dF_1z/dt|",
+                         f"{label} friction cone on rates, -dF_1x/dt <= mu |dF_1z/dt|"]
+        return eq, ineq
+
+    def _force_and_rate(self, run: HybridRunner, z):
+        """Stance-foot force (2,) and its time derivative (2,) at a contact end, the limit from
+        inside the contact (N, N/s)."""
+        if self.kind == "rigid":
+            f = run.ssp(0.0, z)
+            dF = (run.ssp.contact_force(z + RATE_FD_STEP * f) - run.ssp.contact_force(z - RATE_FD_STEP * f)) / (
+                2.0 * RATE_FD_STEP)
+            return run.ssp.contact_force(z), dF
+        from .ground import SURFACE_LIMIT_DZ
+
+        ssp = run.ssp
+        D = ssp.linearization(z, with_deformation=True)[2]
+        f = ssp.left_limit(z)  # the field in contact (dz -> 0+): the force law's branch at both ends
+        dx, dz, dx_dot, dz_dot = ssp.contact(z).deformation
+        rates = D @ f  # d/dt [dx, dz, dx_dot, dz_dot]
+        # the tangential branch continued through the surface (smooth at dz = 0, where the ends sit)
+        fx, fx_dx, fx_dz, fx_dxd = self.ground.tangential.in_contact(dx, dz, dx_dot)
+        fz, fz_dz, fz_dzd = self.ground.normal.scalar(max(dz, SURFACE_LIMIT_DZ), dz_dot)
+        return (np.array([fx, fz]), np.array([fx_dx * rates[0] + fx_dz * rates[1] + fx_dxd * rates[2],
+                                              fz_dz * rates[1] + fz_dzd * rates[3]]))
+
+    def endpoint_rows(self, run: HybridRunner, z_touchdown, z_takeoff):
+        """The contact-end rows (scaled): ``F_1x = 0`` at take-off, and the friction cone on the
+        force rates at touchdown (right limit) and take-off (left limit) -- see the module
+        docstring.  Returns ``(eq, ineq)`` in the order of :meth:`endpoint_names`."""
+        weight, mu = self.mass * GRAVITY, self.ground.mu
+        rate_scale = weight / FORCE_RATE_SCALE
+        force = self._force_and_rate(run, z_takeoff)[0]
+        eq, ineq = [force[0] / weight], []
+        for end, z in (("touchdown", z_touchdown), ("takeoff", z_takeoff)):
+            kind = self._onset[end]
+            if kind is None:
+                continue
+            rate = self._force_and_rate(run, z)[1]
+            if kind == "equality":
+                eq.append(rate[0] / rate_scale)
+            else:
+                bound = mu * abs(rate[1])
+                ineq += [(bound - rate[0]) / rate_scale, (bound + rate[0]) / rate_scale]
+        return np.array(eq), np.array(ineq)
 
     def _assemble(self, run: HybridRunner, x, seg_s: Segment, seg_f: Segment) -> dict:
         if not (seg_s.ok and seg_f.ok):
@@ -249,6 +394,7 @@ class GaitProblem:
             z_f_plus = run.takeoff_map(seg_s.z_end)
             z_next, step_length = run.landing_map(seg_f.z_end)
             invariance, impact = self._invariance(run, seg_s.z_end, z_f, seg_f.z_end, z_s)
+            end_eq, end_in = self.endpoint_rows(run, z_s, seg_s.z_end)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._failed(str(exc))
         sc_f = self.x_scale[L.z_flight]
@@ -261,8 +407,9 @@ class GaitProblem:
             [run.ssp.takeoff_guard(seg_s.z_end) / guard_scale],
             [run.flight.landing_guard(seg_f.z_end) / 0.001],
             invariance,
+            end_eq,
         ])
-        ineq = np.concatenate([seg_s.samples, seg_f.samples, impact])
+        ineq = np.concatenate([seg_s.samples, seg_f.samples, end_in, impact])
         max_abs = np.nan
         if self.options.max_floquet is not None:
             try:
@@ -358,7 +505,7 @@ class OptimizationResult:
     worst_constraints: list  # (name, violation) of the most violated
 
 
-METHODS = ("trust-constr", "SLSQP")
+METHODS = ("SLSQP", "trust-constr")
 
 
 def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
@@ -369,8 +516,11 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
           + [f"hybrid invariance take-off qdot_b[{i}]" for i in range(4)]
           + [f"hybrid invariance landing q_b[{i}]" for i in range(4)]
           + [f"hybrid invariance landing qdot_b[{i}]" for i in range(4)])
-    ineq = ([f"{n} (SSP sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in SSP_CONSTRAINTS]
-            + [f"{n} (flight sample {k})" for k in range(CONSTRAINT_SAMPLES) for n in FLIGHT_CONSTRAINTS])
+    end_eq, end_in = problem.endpoint_names()
+    eq += end_eq
+    ineq = ([f"{n} (SSP cell {k})" for k in range(CONSTRAINT_CELLS) for n in SSP_CONSTRAINTS]
+            + [f"{n} (flight cell {k})" for k in range(CONSTRAINT_CELLS) for n in FLIGHT_CONSTRAINTS])
+    ineq += end_in
     ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate >= 0.05 m/s"])
     if problem.options.max_floquet is not None:
         ineq.append("h_Lambda max |Floquet multiplier|")
@@ -530,6 +680,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     t0 = time.perf_counter()
 
     history = []
+    best = {"cot": np.inf, "y": None}  # the most efficient iterate within BEST_VIOLATION of feasibility
 
     def callback(*args):
         state["iteration"] += 1
@@ -539,10 +690,22 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         if progress is not None:
             progress({"iteration": state["iteration"], "cot": out["cot"], "violation": viol,
                       "time": time.perf_counter() - t0})
-        history.append(out["cot"])
-        stalled = (len(history) > STALL_WINDOW and viol <= STALL_VIOLATION
-                   and history[-1 - STALL_WINDOW] - history[-1] < STALL_RTOL * abs(history[-1]))
-        return bool(stalled)
+        history.append((out["cot"], viol))
+        if viol <= BEST_VIOLATION and out["cot"] < best["cot"]:
+            best.update(cot=out["cot"], y=np.array(y, dtype=float))
+        cots = [c for c, _ in history]
+        window, rtol = (SLSQP_STALL_WINDOW, SLSQP_STALL_RTOL) if opts.method == "SLSQP" else (STALL_WINDOW, STALL_RTOL)
+        stalled = (len(history) > window and viol <= STALL_VIOLATION
+                   and cots[-1 - window] - cots[-1] < rtol * abs(cots[-1]))
+        # SLSQP can leave the feasible region for good (measured: a step to violation 27 on rigid
+        # ground from which it did not return): stop once it stays far out for a while
+        diverged = (best["y"] is not None and len(history) >= DIVERGED_WINDOW
+                    and all(v > DIVERGED_VIOLATION for _, v in history[-DIVERGED_WINDOW:]))
+        return bool(stalled or diverged)
+
+    def slsqp_callback(y):
+        if callback(y):
+            raise StopIteration  # scipy >= 1.11 ends SLSQP cleanly with the current iterate
 
     if opts.method == "trust-constr":
         constraints = [NonlinearConstraint(eq, 0.0, 0.0, jac=lambda y: jac_at(y)[1], hess=BFGS()),
@@ -555,9 +718,13 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         constraints = [{"type": "eq", "fun": eq, "jac": lambda y: jac_at(y)[1]},
                        {"type": "ineq", "fun": ineq, "jac": lambda y: jac_at(y)[2]}]
         res = minimize(fun, x0 / S, method="SLSQP", jac=lambda y: jac_at(y)[0], constraints=constraints,
-                       bounds=bounds, callback=callback, options={"maxiter": opts.max_iterations, "ftol": opts.tolerance})
+                       bounds=bounds, callback=slsqp_callback,
+                       options={"maxiter": opts.max_iterations, "ftol": opts.tolerance})
     x = res.x * S
     viol, worst = violations(problem, x)
+    if best["y"] is not None and not (viol <= BEST_VIOLATION and problem.evaluate(x)["cot"] <= best["cot"]):
+        x = best["y"] * S  # the last iterate is worse or farther out than the best one: polish that
+        viol, worst = violations(problem, x)
     if viol > opts.constraint_tolerance and problem.evaluate(x)["ok"]:
         # the quasi-Newton SQP leaves small violations; a projected-Newton polish removes them
         # (it moves the point along the constraint manifold only as far as needed)
@@ -619,10 +786,19 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
         # mismatches of the joint rates that the gait file's own physics check would see
         x = restore_feasibility(tight, x, max_iterations=FILE_POLISH_ITERATIONS, tolerance=FILE_POLISH_TOLERANCE)
     run = tight.runner(x)
-    try:
-        z_star = periodic_orbit(run, x[L.z_ssp])[0]
-    except ValueError:
-        z_star = x[L.z_ssp]  # not periodic to the file's tolerance: check will say so
+    z_star = x[L.z_ssp]
+    first = run.step(z_star)
+    residual = float(np.abs(first.z_next - z_star).max()) if first.success else np.inf
+    if residual > ORBIT_RESOLVE_ABOVE:
+        # re-solve only when the polished point is not periodic already: with a multiplier near 1
+        # the fixed point is ill-determined along its eigenvector, and a root finder drifts along
+        # it (measured: |Lambda| = 0.99997, z moved by ~1e-6 from a point periodic to 1e-12)
+        try:
+            candidate, step, res = periodic_orbit(run, z_star)
+            if res < residual:
+                z_star = candidate
+        except ValueError:
+            pass  # not periodic to the file's tolerance: check will say so
     floquet, step = floquet_variational(run, z_star)
     solver = {"optimizer": problem.options.method, "max_floquet": problem.options.max_floquet,
               "derivatives": "forward differences, block-sparse over the two shooting segments",
@@ -648,7 +824,15 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
 
     problem = GaitProblem(robot, ground, speed, options)
     if init is not None:
-        return problem, optimize_gait(problem, decision_vector_from_gait(problem, init), progress=progress)
+        x0 = decision_vector_from_gait(problem, init)
+        free = GaitProblem(robot, ground, speed, replace(options, max_floquet=None))
+        if violations(free, x0)[0] > WARM_RESTORE_ABOVE:
+            # another speed or ground: first back onto g = 0, h >= 0 (measured: trust-constr from
+            # the rigid gait on peat with the bound starts at violation ~1e2 and stalls)
+            if progress is not None:
+                progress({"message": "warm start: restoring feasibility first"})
+            x0 = restore_feasibility(problem, x0, progress=progress)
+        return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK)
     if problem.kind == "compliant":
         # rigid ground first, then continue to the compliant ground from that gait (measured:
         # the compliant feasibility phase stalls from the heuristic start; from the rigid
@@ -666,21 +850,28 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
                           x_r[L.z_flight], x_r[L.t_ssp], x_r[L.t_flight], *rigid.normalisation(x_r))
             if progress is not None:
                 progress({"message": "compliant ground from the rigid gait"})
-            first = optimize_gait(GaitProblem(robot, ground, speed, replace(options, max_floquet=None)), x0,
-                                  progress=progress)
-            if options.max_floquet is None:
-                return problem, first
-            if progress is not None:
-                progress({"message": f"with max |Lambda| <= {options.max_floquet}"})
-            return problem, optimize_gait(problem, first.x if first.success else x0, progress=progress)
+            return problem, _bounded_after_free(problem, x0, progress)
     x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
-    if options.max_floquet is not None:
+    return problem, _bounded_after_free(problem, x0, progress)
+
+
+def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = -np.inf) -> OptimizationResult:
+    """Stage 1, the most efficient gait without the stability bound, then stage 2 with it (the
+    bound alone from a cold start stalls).  Stage 1 is skipped when ``x0`` is within ``slack``
+    of the bound (a warm start from a neighbouring stable gait); the default always runs it."""
+    from dataclasses import replace
+
+    bound = problem.options.max_floquet
+    if bound is None:
+        return optimize_gait(problem, x0, progress=progress)
+    out = problem.evaluate(x0)
+    if not (out["ok"] and out["max_abs"] < bound + slack):
         if progress is not None:
             progress({"message": "stage 1: the most efficient gait without the stability bound"})
-        free = GaitProblem(robot, ground, speed, replace(options, max_floquet=None))
+        free = GaitProblem(problem.robot, problem.ground, problem.speed, replace(problem.options, max_floquet=None))
         first = optimize_gait(free, x0, progress=progress)
         if first.success:
             x0 = first.x
         if progress is not None:
-            progress({"message": f"stage 2: with max |Lambda| <= {options.max_floquet}"})
-    return problem, optimize_gait(problem, x0, progress=progress)
+            progress({"message": f"stage 2: with max |Lambda| <= {bound}"})
+    return optimize_gait(problem, x0, progress=progress)

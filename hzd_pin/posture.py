@@ -32,7 +32,7 @@ import pinocchio as pin
 from .robot import FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
-__all__ = ["Posture", "PostureMap", "PostureTable", "rotation", "OMEGA"]
+__all__ = ["Posture", "PostureMap", "PostureTable", "PostureCache", "rotation", "OMEGA"]
 
 OMEGA = np.array([[0.0, 1.0], [-1.0, 0.0]])  # R(theta)^T dR/dtheta, planar generator
 _WORLD = pin.LOCAL_WORLD_ALIGNED
@@ -187,6 +187,35 @@ class PostureTable:
         if not -1.0 <= u <= 1.0:
             return self.exact.terms(s, rows)
         return (self._coeffs[rows] @ np.cos(self._k * np.arccos(u))).tolist()
+
+
+POSTURE_CACHE_SIZE = 6  # a Jacobian sweep reuses the two base phases; perturbed alphas are used once
+
+
+class PostureCache:
+    """Posture maps and tables keyed by what they depend on: the Bézier coefficients and the
+    stance leg (not the phase normalisation xi, which only maps x to s).  Least recently used
+    entries are dropped beyond ``size``.  Owned by one optimization problem (not global)."""
+
+    def __init__(self, size: int = POSTURE_CACHE_SIZE):
+        self.size = size
+        self._entries: dict = {}
+        self.hits = self.misses = 0
+
+    def get(self, robot: FiveLinkRobot, constraint: VirtualConstraint, stance: int, tabulate: bool):
+        """``(PostureMap, table or the map)`` for this robot, constraint and stance."""
+        key = (id(robot), constraint.alpha.tobytes(), stance, tabulate)
+        entry = self._entries.pop(key, None)
+        if entry is None:
+            self.misses += 1
+            exact = PostureMap(robot, constraint, stance)
+            entry = (exact, PostureTable(exact) if tabulate else exact)
+        else:
+            self.hits += 1
+        self._entries[key] = entry  # most recent last
+        while len(self._entries) > self.size:
+            self._entries.pop(next(iter(self._entries)))
+        return entry
 
 
 _VECTOR_FIELDS = [(name, 7 if name in ("q", "dq", "ddq") else 2) for name in Posture._fields[1:10]]

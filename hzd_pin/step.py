@@ -25,7 +25,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .floquet import saltation_matrix
-from .posture import rotation
+from .posture import PostureCache, rotation
 from .robot import FiveLinkRobot
 from .transitions import compliant_landing, compliant_takeoff, rigid_landing, rigid_takeoff
 from .virtual_constraints import VirtualConstraint
@@ -144,10 +144,13 @@ class HybridRunner:
     ground : CompliantGround | RigidGround
         Selects the stance zero dynamics (6-D compliant or 2-D rigid) and transitions.
     options : StepOptions
+    postures : PostureCache, optional
+        Reuse posture tables across runners that share Bézier coefficients (the optimizer's
+        finite differences).
     """
 
     def __init__(self, robot: FiveLinkRobot, alpha_ssp, alpha_flight, xi_ssp, xi_flight,
-                 ground, options: StepOptions = StepOptions()):
+                 ground, options: StepOptions = StepOptions(), postures: PostureCache | None = None):
         if ground.kind not in GROUND_PHASES:
             raise ValueError(f"unknown ground kind {ground.kind!r}; valid: {', '.join(GROUND_PHASES)}")
         self.robot = robot
@@ -158,10 +161,10 @@ class HybridRunner:
         self.vc_flight = VirtualConstraint(alpha_flight, *xi_flight)
         stance_cls, self._takeoff, self._landing = GROUND_PHASES[ground.kind]
         if ground.kind == "compliant":
-            self.ssp = stance_cls(robot, self.vc_ssp, ground, stance=1)
+            self.ssp = stance_cls(robot, self.vc_ssp, ground, stance=1, postures=postures)
         else:
-            self.ssp = stance_cls(robot, self.vc_ssp, stance=1)
-        self.flight = Flight(robot, self.vc_flight, stance=1)
+            self.ssp = stance_cls(robot, self.vc_ssp, stance=1, postures=postures)
+        self.flight = Flight(robot, self.vc_flight, stance=1, postures=postures)
         self.mass = robot.mass
         self.ssp_method = options.ssp_method or DEFAULT_SSP_METHOD[ground.kind]
 
@@ -270,10 +273,15 @@ class HybridRunner:
                 return out
 
             y0 = np.concatenate([z0, np.eye(n).ravel()])
+            # Phi(0) = I: its entries are controlled to rtol absolute (relative accuracy rtol of
+            # the unit columns); the state's atol would demand ~1e-11 of entries that pass
+            # through 0 (measured on the compliant SSP: 4x the steps, |Lambda| equal to 4e-10)
+            atol = np.concatenate([np.full(n, opts.atol), np.full(n * n, opts.rtol)])
         else:
             rhs, jac, y0 = phase, phase.jacobian, np.asarray(z0, float)
+            atol = opts.atol
         kwargs = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
-        return solve_ivp(rhs, (0.0, t_max), y0, method=method, rtol=opts.rtol, atol=opts.atol,
+        return solve_ivp(rhs, (0.0, t_max), y0, method=method, rtol=opts.rtol, atol=atol,
                          dense_output=True, events=events, **kwargs)
 
     def step(self, z_ssp_plus, variational: bool = False) -> StepResult:

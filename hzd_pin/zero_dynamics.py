@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .ground import CompliantGround, ExponentialNormal, HertzNormal, SilvaNormal
-from .posture import JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureMap, PostureTable, rotation
+from .posture import JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureCache, PostureMap, PostureTable, rotation
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
@@ -79,14 +79,18 @@ class _Phase:
 
     dim = 6
 
-    def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, stance: int = 1, tabulate: bool = True):
+    def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, stance: int = 1, tabulate: bool = True,
+                 postures: PostureCache | None = None):
         self.robot = robot
         self.constraint = constraint
         self.stance = stance
         self.mass = robot.mass
-        self.exact_posture = PostureMap(robot, constraint, stance)
         # the integrators evaluate the Chebyshev table; the full-order lift uses the exact map
-        self.posture = PostureTable(self.exact_posture) if tabulate else self.exact_posture
+        if postures is not None:
+            self.exact_posture, self.posture = postures.get(robot, constraint, stance, tabulate)
+        else:
+            self.exact_posture = PostureMap(robot, constraint, stance)
+            self.posture = PostureTable(self.exact_posture) if tabulate else self.exact_posture
         self._index = robot.qb_index(stance)
         self._sign = robot.qb_sign(stance)
         st, sw = robot.legs if stance == 1 else robot.legs[::-1]
@@ -152,8 +156,8 @@ class CompliantStance(_Phase):
     """
 
     def __init__(self, robot: FiveLinkRobot, constraint: VirtualConstraint, ground: CompliantGround,
-                 stance: int = 1, tabulate: bool = True):
-        super().__init__(robot, constraint, stance, tabulate)
+                 stance: int = 1, tabulate: bool = True, postures: PostureCache | None = None):
+        super().__init__(robot, constraint, stance, tabulate, postures)
         if not isinstance(ground, CompliantGround):
             raise TypeError("CompliantStance needs a CompliantGround")
         self.ground = ground
@@ -274,12 +278,13 @@ class CompliantStance(_Phase):
         return dFz[0] * ddef[1] + dFz[1] * ddef[3]
 
     # ------------------------------------------------------------ full order
-    def full_state(self, z) -> FullState:
-        """(q, v, a, tau, F) of the full model at z (stance touchdown point at x = 0)."""
-        c = self.contact(z, exact=True)
+    def full_state(self, z, exact: bool = True) -> FullState:
+        """(q, v, a, tau, F) of the full model at z (stance touchdown point at x = 0;
+        ``exact``: Pinocchio posture, else the table)."""
+        c = self.contact(z, exact=exact)
         m = self.mass
         xd, zd = z[3] / m, z[4] / m
-        P = self.exact_posture(c.s)
+        P = (self.exact_posture if exact else self.posture)(c.s)
         q, v = self._lift(z[0], z[1], z[2], xd, zd, c.theta_dot, P)
         return self._full_order(q, v, P, xd, c.force[0] / m, c.force)
 
@@ -349,9 +354,9 @@ class Flight(_Phase):
         g[2] = (R @ OMEGA @ P.rho_swing)[0]
         return g
 
-    def full_state(self, z) -> FullState:
-        """(q, v, a, tau, F = 0) of the full model at z."""
-        P = self.exact_posture(self.constraint.phase(z[0]))
+    def full_state(self, z, exact: bool = True) -> FullState:
+        """(q, v, a, tau, F = 0) of the full model at z (``exact``: Pinocchio posture, else the table)."""
+        P = (self.exact_posture if exact else self.posture)(self.constraint.phase(z[0]))
         theta_dot = self._theta_dot(P, z[5], z[3] / self.constraint.span)
         q, v = self._lift(z[0], z[1], z[2], z[3], z[4], theta_dot, P)
         return self._full_order(q, v, P, z[3], 0.0, None)
@@ -374,6 +379,7 @@ class RigidStance(_Phase):
     """
 
     dim = 2
+    _last_geometry = (None, None)  # ((xi, exact), result): the force, kappa and pitch all ask for the same xi
 
     def geometry(self, xi: float, exact: bool = False):
         """Posture on the pinned foot at xi, with xi-derivatives, all closed form.
@@ -381,6 +387,14 @@ class RigidStance(_Phase):
         Returns ``(theta, z, theta', z', theta'', z'', I, I', beta, beta')`` where ' is
         d/dxi; ``I``, ``beta`` as in :mod:`hzd_pin.posture` (beta per unit phase rate).
         """
+        key = (float(xi), exact)
+        if key == self._last_geometry[0]:
+            return self._last_geometry[1]
+        out = self._geometry(*key)
+        self._last_geometry = (key, out)
+        return out
+
+    def _geometry(self, xi: float, exact: bool):
         span = self.constraint.span
         rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = (
             self.exact_posture if exact else self.posture).terms((xi - self.constraint.xi_start) / span, JACOBIAN_TERMS)
@@ -487,12 +501,13 @@ class RigidStance(_Phase):
         ])
         return z_f, D
 
-    def full_state(self, z) -> FullState:
-        """(q, v, a, tau, F) of the full model, stance foot pinned at the origin."""
+    def full_state(self, z, exact: bool = True) -> FullState:
+        """(q, v, a, tau, F) of the full model, stance foot pinned at the origin (``exact``:
+        Pinocchio posture, else the table)."""
         xi = float(z[0])
-        theta, zc, dtheta, *_ = self.geometry(xi, exact=True)
-        xid, xidd, zd, zdd = self.accelerations(z, exact=True)
-        P = self.exact_posture(self.constraint.phase(xi))
+        theta, zc, dtheta, *_ = self.geometry(xi, exact=exact)
+        xid, xidd, zd, zdd = self.accelerations(z, exact=exact)
+        P = (self.exact_posture if exact else self.posture)(self.constraint.phase(xi))
         q, v = self._lift(xi, zc, theta, xid, zd, dtheta * xid, P)
         return self._full_order(q, v, P, xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY]))
 

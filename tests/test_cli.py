@@ -142,3 +142,21 @@ def test_check_reports_a_gait_that_is_not_optimized(tmp_path):
     assert report["max_abs_variational"] < 1.0  # this rigid limit cycle is stable
     assert report["max_abs_finite_difference"] == pytest.approx(report["max_abs_variational"], abs=1e-5)
     assert any("hybrid invariance" in f for f in report["failures"])
+
+
+def test_optimize_end_to_end_then_check(tmp_path):
+    """The main job, short: warm start from the bundled rigid gait at a neighbouring speed (a
+    few SLSQP iterations, the polish, the tight re-solve), the file written, and `check` passes."""
+    from pathlib import Path
+
+    init = Path(__file__).resolve().parent.parent / "gaits" / "rigid_2.0.json"
+    out = subprocess.run([sys.executable, "-m", "hzd_pin", "optimize", "--ground", "rigid", "--speed", "2.05",
+                          "--init", str(init), "--max-iterations", "4", "-o", str(tmp_path / "g.json")],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "wrote" in out.stdout and "[optimize] iter" in out.stderr  # progress on stderr
+    chk = subprocess.run([sys.executable, "-m", "hzd_pin", "check", str(tmp_path / "g.json"), "--json"],
+                         capture_output=True, text=True, timeout=600)
+    report = json.loads(chk.stdout)
+    assert chk.returncode == 0, report["failures"]
+    assert report["speed"] == 2.05 and report["max_abs_variational"] < 1.0

@@ -305,7 +305,9 @@ def test_file_is_utf8_json_with_format_and_version_first(tmp_path, compliant_gai
     assert data["solver"]["optimizer"] == "IPOPT – µ-strategy"
     assert len(data["trajectory"]["q"]) == gait.trajectory.n_samples and len(data["trajectory"]["q"][0]) == 7
     assert data == gait_to_dict(gait)
-    assert os.stat(path).st_mode & 0o777 == 0o644
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask  # like open(): readable by others
 
 
 def test_dict_round_trip(compliant_gait):

@@ -8,6 +8,8 @@ from hzd_pin.optimization import (FD_RELATIVE_STEP, GaitProblem, OptimizationOpt
                                   restore_feasibility,
                                   violations)
 
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parent.parent / "gaits"
+
 
 
 @pytest.fixture(scope="module", params=["rigid", "peat"])
@@ -82,8 +84,67 @@ def test_constraint_names_match_the_residuals(problem):
     prob, x0 = problem
     names_eq, names_in = _constraint_names(prob)
     assert (len(names_eq), len(names_in)) == prob.sizes
-    # the friction cone is two smooth rows (no |F_x| kink at take-off, where F_z = 0 forces F_x = 0)
-    assert sum("friction cone" in name and "SSP sample" in name for name in names_in) == 2 * 30
+    # the friction cone is two smooth rows per cell; at the contact ends where F_z = 0 is forced
+    # (take-off; compliant touchdown) the rows would be 0 >= 0 and are replaced by F_x = 0 and
+    # the cone on the force rates
+    assert sum("friction cone" in name and "SSP cell" in name for name in names_in) == 2 * 30
+    assert "take-off tangential force F_1x = 0" in names_eq
+    if prob.kind == "rigid":
+        assert sum("take-off friction cone on rates" in name for name in names_in) == 2
+    else:  # exponential law, nu > 1: F_z starts with zero slope, so the cone needs dF_x/dt = 0
+        assert {"touchdown tangential force rate dF_1x/dt = 0", "take-off tangential force rate dF_1x/dt = 0"} <= set(names_eq)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in BUNDLED.glob("*.json")))
+def test_path_rows_hold_between_the_grid_points(robot, name):
+    """A cell's row is the constraint's minimum over the cell, refined between grid points:
+    never above the minimum over a 10x finer grid (so the constraint holds between samples).
+    On the bundled gaits: where the path constraints are smooth (a cold start can lose the
+    contact mid-phase, a kink no interpolant follows)."""
+    from hzd_pin.gait import load_gait
+    from hzd_pin.ground import ground_from_dict
+    from hzd_pin.optimization import (CELL_POINTS, CONSTRAINT_CELLS, FLIGHT_CONSTRAINTS, SSP_CONSTRAINTS,
+                                      decision_vector_from_gait)
+
+    gait = load_gait(BUNDLED / f"{name}.json")
+    prob = GaitProblem(robot, ground_from_dict(gait.ground, name=name), gait.speed)
+    x0 = decision_vector_from_gait(prob, gait)
+    L = prob.layout
+    run = prob.runner(x0)
+    out = prob.evaluate(x0)
+    for which, seg, names, offset in (("ssp", out["segments"][0], SSP_CONSTRAINTS, 0),
+                                       ("flight", out["segments"][1], FLIGHT_CONSTRAINTS,
+                                        CONSTRAINT_CELLS * len(SSP_CONSTRAINTS))):
+        n = len(names)
+        rows = out["ineq"][offset:offset + CONSTRAINT_CELLS * n].reshape(CONSTRAINT_CELLS, n)
+        duration = x0[L.t_ssp] if which == "ssp" else x0[L.t_flight]
+        fine = np.linspace(0.0, duration, 10 * CONSTRAINT_CELLS * CELL_POINTS + 1)
+        values = np.array([prob._path_constraints(run, which, z) for z in seg.sol.sol(fine).T[:, :run.ssp.dim if which == "ssp" else 6]])
+        for k, dropped in prob._dropped[which].items():
+            values[k, dropped] = np.inf
+        cells = values[:-1].reshape(CONSTRAINT_CELLS, -1, n).min(axis=1)
+        # next to a contact end a dropped row tends to its forced 0 at the end (the rate rows
+        # hold it there), so those two cells are not compared for those rows
+        cells[0, prob._dropped[which][0]] = rows[0, prob._dropped[which][0]]
+        cells[-1, prob._dropped[which][-1]] = rows[-1, prob._dropped[which][-1]]
+        scale = np.abs(rows).max(axis=0) + 1.0
+        assert np.all(rows <= cells + 1e-3 * scale)
+
+
+def test_contact_end_rates_match_finite_differences_along_the_flow(problem):
+    """The force rates of the contact-end rows are d/dt of the stance force along the phase's
+    flow: compare with finite differences of the force over the integrated motion."""
+    prob, x0 = problem
+    L = prob.layout
+    run = prob.runner(x0)
+    z0 = x0[L.z_ssp]
+    sol = run.integrate_phase(run.ssp, z0, 1e-3, run.ssp_method, False)
+    dt = 1e-6
+    z1 = sol.sol(dt)
+    force_of = (lambda z: run.ssp.contact_force(z)) if prob.kind == "rigid" else (lambda z: run.ssp.contact(z).force)
+    _, rate = prob._force_and_rate(run, z0)
+    fd = (force_of(z1) - force_of(z0)) / dt
+    np.testing.assert_allclose(rate[0], fd[0], rtol=1e-3, atol=1e-3 * np.abs(fd).max() + 1e-6)
 
 
 def test_feasibility_restoration_converges_from_the_cold_start(robot):
@@ -91,9 +152,6 @@ def test_feasibility_restoration_converges_from_the_cold_start(robot):
     prob = GaitProblem(robot, load_ground("rigid"), 2.0)
     x1 = restore_feasibility(prob, initial_decision_vector(prob), max_iterations=10)
     assert violations(prob, x1)[0] < 1e-8
-
-
-BUNDLED = __import__("pathlib").Path(__file__).resolve().parent.parent / "gaits"
 
 
 @pytest.mark.parametrize("name", ["rigid_2.0"])

@@ -91,6 +91,27 @@ def test_posture_table_is_exact_to_round_off(robot, guess):
 
 
 # ------------------------------------------------------ compliant single support
+def test_posture_cache_shares_tables_by_alpha_not_by_xi(robot, guess):
+    """The cache keys on what a posture depends on (alpha, stance): a runner with another phase
+    normalisation reuses the tables and gives the same vector field as one built afresh; the
+    least recently used entries are dropped beyond the size."""
+    from hzd_pin.posture import PostureCache
+    from hzd_pin.step import HybridRunner, StepOptions
+
+    cache = PostureCache(size=2)
+    ground = load_ground("peat")
+    xi_s = np.asarray(guess.xi_ssp) + [0.01, -0.02]  # another normalisation, same alpha
+    a = HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight, ground, postures=cache)
+    b = HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, xi_s, guess.xi_flight, ground, postures=cache)
+    assert (cache.misses, cache.hits) == (2, 2) and b.ssp.posture is a.ssp.posture
+    fresh = HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, xi_s, guess.xi_flight, ground, StepOptions())
+    z = np.array([xi_s[0] + 0.03, 0.8, 0.05, 30.0, -5.0, 0.5])
+    np.testing.assert_array_equal(b.ssp(0.0, z), fresh.ssp(0.0, z))
+    other = np.array(guess.alpha_ssp) + 0.01
+    HybridRunner(robot, other, guess.alpha_flight, xi_s, guess.xi_flight, ground, postures=cache)
+    assert len(cache._entries) == 2 and cache.misses == 3  # the new SSP table evicted the oldest entry
+
+
 @pytest.mark.parametrize("ground", ["peat", "peat_silva"])
 def test_compliant_stance_is_the_full_order_dynamics(robot, guess, ground):
     """z_s matches Pinocchio's coordinates and momenta; f matches Newton-Euler of the full model."""

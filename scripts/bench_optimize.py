@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""Benchmark of the gait optimization (issue 4): cold- and warm-start times to a converged gait.
+
+    python scripts/bench_optimize.py [--repeats 3] [--cases rigid_cold,compliant_cold,compliant_warm]
+                                     [--json out.json]
+
+Cases, each at 2.0 m/s with max |Lambda| <= 1.0, exactly the pipeline of ``hzd-pin optimize``:
+
+* ``rigid_cold``      rigid ground from the heuristic cold start (target <= 30 s);
+* ``compliant_cold``  peat from the cold start (rigid first, then continuation; target <= 120 s);
+* ``compliant_warm``  peat warm-started from the neighbouring 2.1 m/s compliant gait (target <= 20 s).
+  The 2.1 m/s gait is made first (untimed) by a warm start from ``gaits/compliant_2.0.json``.
+
+Prints one row per case: median / min / max wall time over the repeats, whether every repeat
+converged, CoT, max |Lambda| and iterations of the last repeat, and the target.  Wall times are
+medians because these machines are noisy; the ratio to the target is measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from hzd_pin.gait import load_gait
+from hzd_pin.ground import load_ground
+from hzd_pin.optimization import OptimizationOptions, gait_from_solution, solve
+from hzd_pin.robot import FiveLinkRobot
+
+GAITS = Path(__file__).resolve().parent.parent / "gaits"
+SPEED, NEIGHBOUR_SPEED = 2.0, 2.1  # m/s
+BOUND = 1.0  # max |Lambda|
+TARGETS = {"rigid_cold": 30.0, "compliant_cold": 120.0, "compliant_warm": 20.0}  # s, the issue's targets
+
+
+def _neighbour(robot) -> object:
+    """The 2.1 m/s compliant gait (warm start from the bundled 2.0 m/s one), untimed."""
+    problem, result = solve(robot, load_ground("peat"), NEIGHBOUR_SPEED, OptimizationOptions(max_floquet=BOUND),
+                            init=load_gait(GAITS / "compliant_2.0.json"))
+    if not result.success:
+        raise SystemExit(f"bench_optimize: the {NEIGHBOUR_SPEED} m/s neighbour did not converge: "
+                         f"{result.worst_constraints[:2]}")
+    return gait_from_solution(problem, result.x, result)[0]
+
+
+def run_case(robot, case: str, init=None):
+    ground = load_ground("rigid" if case.startswith("rigid") else "peat")
+    t0 = time.perf_counter()
+    problem, result = solve(robot, ground, SPEED, OptimizationOptions(max_floquet=BOUND), init=init)
+    wall = time.perf_counter() - t0
+    return {"wall_time_s": wall, "success": bool(result.success), "cot": float(result.cot),
+            "max_abs": float(problem.evaluate(result.x)["max_abs"]), "iterations": int(result.iterations)}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cases", default=",".join(TARGETS))
+    parser.add_argument("--json", default=None, help="also write the rows as JSON")
+    args = parser.parse_args(argv)
+    cases = [c for c in args.cases.split(",") if c]
+    unknown = set(cases) - set(TARGETS)
+    if unknown:
+        parser.error(f"unknown case(s) {', '.join(sorted(unknown))}; valid: {', '.join(TARGETS)}")
+    robot = FiveLinkRobot()
+    init = _neighbour(robot) if "compliant_warm" in cases else None
+    rows = []
+    for case in cases:
+        runs = []
+        for k in range(args.repeats):
+            runs.append(run_case(robot, case, init if case == "compliant_warm" else None))
+            print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}",
+                  file=sys.stderr, flush=True)
+        times = [r["wall_time_s"] for r in runs]
+        rows.append({"case": case, "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
+                     "all_converged": all(r["success"] for r in runs), "target_s": TARGETS[case], **runs[-1]})
+    print(f"gait optimization at {SPEED} m/s, max |Lambda| <= {BOUND}, median of {args.repeats}")
+    print("| case | median s | min s | max s | converged | CoT | max abs Lambda | iterations | target s | median / target |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['case']} | {r['median_s']:.1f} | {r['min_s']:.1f} | {r['max_s']:.1f} | "
+              f"{'yes' if r['all_converged'] else 'NO'} | {r['cot']:.4f} | {r['max_abs']:.4f} | {r['iterations']} | "
+              f"{r['target_s']:.0f} | {r['median_s'] / r['target_s']:.2f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
