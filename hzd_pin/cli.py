@@ -167,6 +167,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .optimization import METHODS, OptimizationOptions
+
     parser = _Parser(
         prog="hzd-pin",
         description="HZD running gaits for a planar five-link biped on compliant and rigid ground.",
@@ -202,8 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--max-floquet", type=float, default=1.0,
                      help="bound on max |Lambda| (eq. 23); default 1.0; inf: no stability constraint")
     opt.add_argument("--init", default=None, help="warm start from a gait file (another speed or ground)")
-    opt.add_argument("--method", choices=("trust-constr", "SLSQP"), default="trust-constr")
-    opt.add_argument("--max-iterations", type=int, default=300)
+    opt.add_argument("--method", choices=METHODS, default=OptimizationOptions.method,
+                     help="scipy optimizer (default SLSQP; see the README for the measured comparison)")
+    opt.add_argument("--max-iterations", type=int, default=OptimizationOptions.max_iterations,
+                     help="per optimizer stage (default %(default)s)")
     opt.add_argument("--keep-best", action="store_true", help="on failure, write the best point, marked infeasible")
     opt.add_argument("-o", "--output", required=True, help="gait file to write (only on success)")
     opt.set_defaults(func=_cmd_optimize)
@@ -212,6 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
     chk.add_argument("gait", help="gait file (hzd-pin.gait version 1)")
     chk.add_argument("--json", action="store_true")
     chk.set_defaults(func=_cmd_check)
+
+    from .cli_simulate import register as register_simulate
+    from .cli_view import register as register_view
+
+    register_simulate(sub)
+    register_view(sub)
     return parser
 
 

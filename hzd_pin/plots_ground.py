@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .ground import CompliantGround, _atomic_path
+from .atomic import atomic_path
+from .ground import CompliantGround
 from .ground_fit import DropTest, FitResult, hertz_reference, simulate_drop
 
 __all__ = ["plot_force_deformation", "plot_drop_fit", "FIGURE_FORMATS"]
@@ -40,7 +41,7 @@ def _save(fig, out_dir, stem: str) -> list[Path]:
     paths = []
     for fmt in FIGURE_FORMATS:
         path = out_dir / f"{stem}.{fmt}"
-        with _atomic_path(path) as tmp:
+        with atomic_path(path) as tmp:
             fig.savefig(tmp, format=fmt, dpi=FIGURE_DPI)
         paths.append(path)
     return paths

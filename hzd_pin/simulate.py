@@ -76,11 +76,9 @@ Units: SI (m, s, rad, N, N m); forces on the feet in world axes.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -90,7 +88,8 @@ import pinocchio as pin
 from scipy.integrate import solve_ivp
 from scipy.linalg.lapack import dgesv
 
-from .errors import GaitFormatError, HzdPinError, OutputError
+from .atomic import atomic_open
+from .errors import GaitFormatError, HzdPinError, SimulationFormatError
 from .gait import Gait, check_urdf_matches, gait_to_dict, resolve_urdf_path
 from .ground import CompliantGround, ground_from_dict
 from .robot import GRAVITY, FiveLinkRobot
@@ -164,10 +163,6 @@ def _solve(K, b) -> np.ndarray:
         raise np.linalg.LinAlgError(f"singular closed-loop system (LAPACK gesv info {info}): the decoupling "
                                     "matrix of the outputs is not invertible at this state")
     return x
-
-
-class SimulationFormatError(HzdPinError):
-    """A file is not a valid ``hzd-pin.sim`` file of a supported version."""
 
 
 # ----------------------------------------------------------------------------------------
@@ -967,33 +962,13 @@ def _npz_dict(sim: Simulation) -> dict:
     return out
 
 
-@contextlib.contextmanager
-def _atomic_target(path: Path):
-    """A temporary file next to ``path``, moved onto it (os.replace) on success."""
-    if not path.parent.is_dir():
-        raise OutputError(f"cannot write {path}: directory {path.parent} does not exist")
-    if path.is_dir():
-        raise OutputError(f"cannot write {path}: it is a directory")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def save_simulation(sim: Simulation, path) -> Path:
     """Write ``sim`` as a SIM.npz (``np.savez``), atomically (temp file + os.replace).
 
     The name is used as given (numpy would append ``.npz`` to a bare name; we do not).
     """
     path = Path(path)
-    with _atomic_target(path) as fh:
+    with atomic_open(path, binary=True) as fh:
         np.savez(fh, **_npz_dict(sim))
     return path
 

@@ -18,7 +18,6 @@ What is checked, and why each can fail:
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -27,7 +26,7 @@ import pytest
 from scipy.linalg import expm
 
 from hzd_pin import cli
-from hzd_pin.cli_simulate import EXIT_FELL, register
+from hzd_pin.cli_simulate import EXIT_FELL
 from hzd_pin.errors import HzdPinError
 from hzd_pin.floquet import FloquetResult
 from hzd_pin.gait import load_gait
@@ -460,16 +459,7 @@ def test_orbit_distance_is_relabel_and_shift_invariant(stable_gait, robot):
 
 # ------------------------------------------------------------------ CLI
 def _main(argv, monkeypatch):
-    """hzd-pin's real main with the simulate subcommand registered (as the lead will wire it)."""
-    original = cli.build_parser
-
-    def build_parser():
-        parser = original()
-        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-        register(sub)
-        return parser
-
-    monkeypatch.setattr(cli, "build_parser", build_parser)
+    """hzd-pin's real main (its error handling and exit codes)."""
     return cli.main(argv)
 
 

@@ -1,0 +1,92 @@
+"""The ``replay`` and ``plot`` subcommands of ``hzd-pin`` (wired in by :mod:`hzd_pin.cli`).
+
+:func:`register` adds both to the subparsers action of ``hzd_pin.cli.build_parser()``; the
+commands are thin layers over :mod:`hzd_pin.replay` and :mod:`hzd_pin.plots` and follow the
+CLI's conventions: bad input raises :class:`~hzd_pin.errors.HzdPinError` (one line on stderr,
+exit code 2, from ``hzd_pin.cli.main``), outputs are written atomically into directories that
+must already exist, and nothing is written when an argument is bad.
+
+.. code-block:: text
+
+    hzd-pin replay GAIT.json|SIM.npz [--steps N] [--html FILE] [--speed-factor F]
+    hzd-pin plot GAIT.json|SIM.npz [MORE.json|.npz ...] --out DIR
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .errors import HzdPinError, OutputError
+
+__all__ = ["register", "PLOT_GAIT_STEPS"]
+
+PLOT_GAIT_STEPS = 2  # a gait's orbit in the phase portraits: one period of each physical leg
+
+
+def _cmd_replay(args) -> int:
+    from .replay import ReplayOptions, export_html, load_run, serve_replay
+
+    if args.steps is not None and args.steps < 1:
+        raise HzdPinError(f"--steps must be >= 1, got {args.steps}")
+    options = ReplayOptions(speed_factor=args.speed_factor)  # validates the factor (> 0, finite)
+    if args.html is not None:
+        html = Path(args.html)
+        if not html.parent.is_dir():
+            raise OutputError(f"cannot write {html}: directory {html.parent} does not exist")
+        if html.is_dir():
+            raise OutputError(f"cannot write {html}: it is a directory")
+    run, robot = load_run(args.input, args.steps)
+    if args.html is None:
+        serve_replay(run, robot, options)  # until Ctrl-C
+        return 0
+    result = export_html(run, robot, args.html, options)
+    print(f"wrote {result.path}: {result.scene.n_steps} steps, {result.scene.duration:.2f} s per loop "
+          f"(speed factor {options.speed_factor:g}), {result.n_bytes / 1e6:.2f} MB, self-contained (opens offline)")
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    from .plots import write_figures
+    from .replay import load_run
+
+    out = Path(args.out)
+    if not out.is_dir():
+        raise OutputError(f"--out {out}: not an existing directory (create it first)")
+    runs, robot = [], None
+    for path in args.inputs:
+        run, robot = load_run(path, robot=robot)
+        runs.append(run.first_steps(PLOT_GAIT_STEPS) if run.kind == "gait" else run)
+    result = write_figures(runs, out)
+    for path in result.paths:
+        print(f"wrote {path}")
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``replay`` and ``plot`` to ``subparsers`` (the action of
+    ``ArgumentParser.add_subparsers`` in :func:`hzd_pin.cli.build_parser`)."""
+    rep = subparsers.add_parser(
+        "replay", help="meshcat replay of a gait (chained steps) or a simulation, in the browser",
+        description="Animate the robot (URDF visuals), the ground (brown: compliant, grey: rigid; "
+                    "see-through), the ground force arrow and the CoM trace.  Without --html: start "
+                    "meshcat's server on 127.0.0.1, print the URL and serve until Ctrl-C.")
+    rep.add_argument("input", help="gait file (hzd-pin.gait JSON) or simulation (hzd-pin.sim .npz)")
+    rep.add_argument("--steps", type=int, default=None,
+                     help="steps to replay (gait: chained copies, default 4; simulation: the first N, default all)")
+    rep.add_argument("--html", metavar="FILE", default=None,
+                     help="write one self-contained HTML page (works offline) instead of serving")
+    rep.add_argument("--speed-factor", type=float, default=1.0,
+                     help="playback speed relative to real time (default 1; 0.25: four times slower)")
+    rep.set_defaults(func=_cmd_replay)
+
+    plot = subparsers.add_parser(
+        "plot", help="the paper's figures (forces, torques, phase portraits, Floquet, ground laws)",
+        description="Write PNG and PDF of: stance-foot forces with the friction bound (Fig. 14), actuator "
+                    "torques (Fig. 15), joint phase portraits (Fig. 11), Floquet multipliers, and for "
+                    "compliant grounds the ground laws (Figs. 1, 6).  Several inputs are overlaid.")
+    plot.add_argument("inputs", nargs="+", metavar="INPUT", help="gait files and/or simulations (.json, .npz)")
+    plot.add_argument("--out", metavar="DIR", required=True, help="existing directory for the figures")
+    plot.set_defaults(func=_cmd_plot)
