@@ -45,6 +45,7 @@ def check_gait(path) -> dict:
     # ~1e-6 of integration error in the scaled residuals, a tenth of CONSTRAINT_TOL)
     problem = GaitProblem(robot, ground, gait.speed,
                           OptimizationOptions(max_floquet=max_floquet,
+                                              swing_clearance=gait.solver.get("swing_clearance_m", 0.0),
                                               step=StepOptions(rtol=GAIT_FILE_RTOL, atol=GAIT_FILE_RTOL)))
     x = decision_vector_from_gait(problem, gait)
     out = problem.evaluate(x)

@@ -128,7 +128,12 @@ def _cmd_optimize(args) -> int:
         print(f"  [{stage}] iter {info['iteration']:4d}  CoT {info['cot']:.4f}  max violation {info['violation']:.2e}",
               file=sys.stderr, flush=True)
 
-    options = OptimizationOptions(method=args.method, max_iterations=args.max_iterations, max_floquet=max_floquet)
+    if not 0.0 <= args.min_flight_time <= 0.5:
+        raise HzdPinError(f"--min-flight-time must be in [0, 0.5] s, got {args.min_flight_time}")
+    if not 0.0 <= args.swing_clearance <= 0.2:
+        raise HzdPinError(f"--swing-clearance must be in [0, 0.2] m, got {args.swing_clearance}")
+    options = OptimizationOptions(method=args.method, max_iterations=args.max_iterations, max_floquet=max_floquet,
+                                  swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time)
     ground = _ground_for(args)
     print(f"hzd-pin optimize: {ground.kind} ground, {args.speed} m/s, {args.method}"
           f"{'' if max_floquet is None else f', max |Lambda| <= {max_floquet}'}", file=sys.stderr)
@@ -204,6 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--max-floquet", type=float, default=1.0,
                      help="bound on max |Lambda| (eq. 23); default 1.0; inf: no stability constraint")
     opt.add_argument("--init", default=None, help="warm start from a gait file (another speed or ground)")
+    opt.add_argument("--swing-clearance", type=float, default=OptimizationOptions.swing_clearance, metavar="M",
+                     help="h4: least height of the swing foot in the stance phase, m (default %(default)s; paper: 0)")
+    opt.add_argument("--min-flight-time", type=float, default=OptimizationOptions.min_flight_time, metavar="S",
+                     help="lower bound on the flight duration, s (default %(default)s, as the paper)")
     opt.add_argument("--method", choices=METHODS, default=OptimizationOptions.method,
                      help="scipy optimizer (default SLSQP; see the README for the measured comparison)")
     opt.add_argument("--max-iterations", type=int, default=OptimizationOptions.max_iterations,

@@ -65,8 +65,9 @@ __all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize
 CONSTRAINT_CELLS, CELL_POINTS = 30, 4
 WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
 FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
+MIN_PHASE_DURATION = 0.02  # s; a phase shorter than this is not a phase of a running gait
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
-FOOT_CLEARANCE = 0.0  # m; h4, h9, h10 as written in the paper (>= 0)
+FOOT_CLEARANCE = 0.0  # m; h9, h10 as written in the paper (>= 0): the flight feet end on the ground
 FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
 # m/s; the landing foot must approach the ground: at zero speed the landing is grazing (the
 # guard's rate vanishes), the saltation matrix is undefined and perturbed steps miss the ground
@@ -94,7 +95,7 @@ WARM_RESTORE_ABOVE = 1e-3  # scaled violation of a warm start above which feasib
 BEST_VIOLATION, DIVERGED_VIOLATION, DIVERGED_WINDOW = 0.05, 1.0, 8
 POLISH_ITERATIONS = 60  # projected-Newton feasibility polish after the optimizer (restore_feasibility)
 SSP_CONSTRAINTS = ("h1 normal force", "h2 friction cone, F_x <= mu F_z", "h2 friction cone, -F_x <= mu F_z",
-                   "h3 stance foot in ground", "h4 swing foot clear", "h5 stance knee", "h6 swing knee")
+                   "h3 stance foot in ground", "h4 swing foot clear (>= swing_clearance)", "h5 stance knee", "h6 swing knee")
 FLIGHT_CONSTRAINTS = ("h7 knee 1", "h8 knee 2", "h9 trailing foot clear", "h10 leading foot clear")
 RIGID_IMPACT_CONSTRAINTS = ("landing impulse normal", "landing impulse friction cone, P_x <= mu P_z",
                             "landing impulse friction cone, -P_x <= mu P_z")
@@ -126,6 +127,13 @@ class OptimizationOptions:
     # at the optimizer's rtol 1e-9 (measured ~1e-6); the gait file is then polished to 1e-9 at rtol 1e-12
     constraint_tolerance: float = 1e-5
     max_floquet: float | None = None  # h_Lambda (eq. 23): max |Lambda| <= this; None: unconstrained
+    # m; h4: the swing foot's height over the SSP.  The paper writes h4 >= 0; with 0 the rigid 2 m/s
+    # optima brush the ground with the swing foot (h4 active: 2e-9 m) and trip in the closed loop
+    # at the paper's 20 % perturbation (measured, both gains), so the default keeps 2 cm
+    swing_clearance: float = 0.02
+    # s; lower bound on t_flight (the paper has none; the optimizer then shortens the flight to
+    # ~0.02 s, a gait that a perturbed closed loop may not lift off from in time)
+    min_flight_time: float = 0.0
     step: StepOptions = field(default_factory=lambda: StepOptions(rtol=1e-9, atol=1e-11))
     verbose: int = 0
 
@@ -206,6 +214,10 @@ class GaitProblem:
         return {"touchdown": surface, "takeoff": surface if self._penetration_takeoff() else "cone"}
 
     # ------------------------------------------------------------- structure
+    def duration_bounds(self) -> tuple[float, float]:
+        """Lower bounds of (t_s, t_f), s."""
+        return MIN_PHASE_DURATION, max(MIN_PHASE_DURATION, self.options.min_flight_time)
+
     def normalisation(self, x):
         L = self.layout
         x_to = x[L.z_flight][0]
@@ -285,7 +297,7 @@ class GaitProblem:
             # the friction cone |F_x| <= mu F_z as two smooth rows: at take-off F_z = 0 (g3) forces
             # F_x = 0, and the kink of |F_x| there spoils both the finite differences and Newton
             return [fz / weight, (self.ground.mu * fz - fx) / weight, (self.ground.mu * fz + fx) / weight,
-                    -stance_z / 0.01, (swing_z - FOOT_CLEARANCE) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
+                    -stance_z / 0.01, (swing_z - self.options.swing_clearance) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
         stance_foot, swing_foot = run.flight.foot_positions(z)
         q_b = run.vc_flight.reference(z[0])[0]
         return [q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01, (swing_foot[1] - FOOT_CLEARANCE) / 0.01]
@@ -617,7 +629,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
     S = problem.x_scale
     L = problem.layout
     lb = np.full(L.size, -np.inf)
-    lb[[L.t_ssp, L.t_flight]] = 0.02 / S[[L.t_ssp, L.t_flight]]
+    lb[[L.t_ssp, L.t_flight]] = np.array(problem.duration_bounds()) / S[[L.t_ssp, L.t_flight]]
     y = np.maximum(x0 / S, lb + 1e-9)
     radius = 1.0
     out = problem.evaluate(y * S)
@@ -673,7 +685,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     eq = lambda y: problem.evaluate(y * S)["eq"]  # noqa: E731
     ineq = lambda y: problem.evaluate(y * S)["ineq"]  # noqa: E731
     lb = np.full(L.size, -np.inf)
-    lb[[L.t_ssp, L.t_flight]] = 0.02 / S[[L.t_ssp, L.t_flight]]
+    lb[[L.t_ssp, L.t_flight]] = np.array(problem.duration_bounds()) / S[[L.t_ssp, L.t_flight]]
     from scipy.optimize import Bounds
 
     bounds = Bounds(lb, np.full(L.size, np.inf))
@@ -801,6 +813,8 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
             pass  # not periodic to the file's tolerance: check will say so
     floquet, step = floquet_variational(run, z_star)
     solver = {"optimizer": problem.options.method, "max_floquet": problem.options.max_floquet,
+              "swing_clearance_m": problem.options.swing_clearance,
+              "min_flight_time_s": problem.options.min_flight_time,
               "derivatives": "forward differences, block-sparse over the two shooting segments",
               "package_version": __version__}
     if result is not None:

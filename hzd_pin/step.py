@@ -57,7 +57,7 @@ ERRORS_AS_FAILURES = (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAl
 DEFAULT_SSP_METHOD = {"compliant": "LSODA", "rigid": "DOP853"}
 GUARD_MASK = 1e-7  # s; guards are not armed before this time into a phase (round-off at the start)
 TOUCHDOWN_GRID = 41  # samples of the phase range scanned for the touchdown posture
-SAMPLES_PER_PHASE = 200  # GAIT_FORMAT.md: >= 200 samples per phase
+SAMPLES_PER_PHASE = 400  # GAIT_FORMAT.md: >= 200 per phase; 400 keeps the verifier's trapezoid CoT within 3e-4
 
 # ground kind -> (stance zero dynamics, take-off map, landing map)
 GROUND_PHASES = {

@@ -26,7 +26,7 @@ def main(argv=None) -> int:
         peak = float(np.max(g.trajectory.force[:, 1])) / WEIGHT
         print(f"| {path.stem} | {g.ground['kind']} | {'none' if bound is None else bound} | {g.cost_of_transport:.4f} "
               f"| {g.step_length:.3f} | {1.0 / (g.t_ssp + g.t_flight):.2f} | {g.t_ssp:.3f} / {g.t_flight:.3f} "
-              f"| {g.floquet['max_abs']:.4f} | {peak:.2f} | {g.solver.get('iterations', '-')} "
+              f"| {g.floquet['max_abs']:.5f} | {peak:.2f} | {g.solver.get('iterations', '-')} "
               f"| {g.solver.get('wall_time_s', float('nan')):.0f} |")
     return 0
 

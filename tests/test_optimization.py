@@ -107,7 +107,8 @@ def test_path_rows_hold_between_the_grid_points(robot, name):
                                       decision_vector_from_gait)
 
     gait = load_gait(BUNDLED / f"{name}.json")
-    prob = GaitProblem(robot, ground_from_dict(gait.ground, name=name), gait.speed)
+    prob = GaitProblem(robot, ground_from_dict(gait.ground, name=name), gait.speed,
+                       OptimizationOptions(swing_clearance=gait.solver.get("swing_clearance_m", 0.0)))
     x0 = decision_vector_from_gait(prob, gait)
     L = prob.layout
     run = prob.runner(x0)
@@ -154,20 +155,19 @@ def test_feasibility_restoration_converges_from_the_cold_start(robot):
     assert violations(prob, x1)[0] < 1e-8
 
 
-@pytest.mark.parametrize("name", ["rigid_2.0"])
+@pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
 def test_optimizing_from_a_bundled_gait_returns_it(robot, name):
     """Fixed point: the bundled gait's own decision vector is a converged solution."""
     from hzd_pin.gait import load_gait
     from hzd_pin.optimization import decision_vector_from_gait, optimize_gait
 
-    path = BUNDLED / f"{name}.json"
-    if not path.exists():
-        pytest.skip(f"{path.name} is not bundled")
-    gait = load_gait(path)
+    gait = load_gait(BUNDLED / f"{name}.json")
     from hzd_pin.ground import ground_from_dict
 
     problem = GaitProblem(robot, ground_from_dict(gait.ground, name=name), gait.speed,
-                          OptimizationOptions(max_floquet=gait.solver["max_floquet"], max_iterations=15))
+                          OptimizationOptions(max_floquet=gait.solver["max_floquet"], max_iterations=15,
+                                              swing_clearance=gait.solver.get("swing_clearance_m", 0.0),
+                                              min_flight_time=gait.solver.get("min_flight_time_s", 0.0)))
     x = decision_vector_from_gait(problem, gait)
     result = optimize_gait(problem, x)
     assert result.success, result.worst_constraints

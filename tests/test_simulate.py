@@ -356,13 +356,14 @@ def test_controller_zeroes_the_outputs_at_the_pd_rate(case, gains, stable_gait, 
 
 def test_torque_limit_saturates(stable_gait, robot):
     """Saturated torques are the ones applied (equations of motion with the clipped tau)."""
-    limit = 70.0  # N m: the nominal swing-hip torque after touchdown is ~126 N m (at 60 N m the rigid
-    #               foot cannot stay down: takeoff_at_touchdown, a result of the model)
+    # N m: 95 % of the gait's peak torque -- active, but mild enough that the step completes (much
+    # lower limits end the step: the rigid foot cannot stay down, a result of the model)
+    limit = 0.95 * np.abs(stable_gait.trajectory.tau).max()
     sim = simulate(stable_gait, 1, options=SimulationOptions(torque_limit=limit))
     assert sim.status == "ok", sim.message
     assert np.abs(sim.tau).max() <= limit + 1e-12 and np.isclose(np.abs(sim.tau).max(), limit)
     assert np.abs(stable_gait.trajectory.tau).max() > limit  # so the limit was active
-    assert sim.step_distance[0] > 10 * ORBIT_TOL  # and the robot left its orbit
+    assert sim.step_distance[0] > 1e-6  # and it moved the robot off its orbit (unsaturated: ~1e-10)
     S = np.zeros((4, 7))
     S[np.arange(4), np.arange(3, 7)] = 1.0
     for k in range(0, sim.n_samples, 11):
@@ -481,7 +482,8 @@ def test_cli_table(monkeypatch, capsys):
 
 def test_cli_exit_1_on_a_fall(tmp_path, monkeypatch, capsys):
     out = tmp_path / "fall.npz"
-    code = _main(["simulate", str(GAITS[0]), "--steps", "10", "--perturb", "1.0", "-o", str(out)], monkeypatch)
+    # the paper gains on a 0.9 gait fall already at 20 % (see README); 100 % certainly
+    code = _main(["simulate", str(STABLE_GAITS[0]), "--steps", "10", "--perturb", "1.0", "-o", str(out)], monkeypatch)
     assert code == EXIT_FELL == 1
     assert "FELL" in capsys.readouterr().out
     assert load_simulation(out).fell  # the run is still written

@@ -8,7 +8,7 @@ from scipy.integrate import quad
 from conftest import make_runner
 from hzd_pin.floquet import finite_difference_jacobian
 from hzd_pin.ground import load_ground
-from hzd_pin.step import HybridRunner, StepOptions, sample_step
+from hzd_pin.step import SAMPLES_PER_PHASE, HybridRunner, StepOptions, sample_step
 
 SALTATION_RTOL = 1e-6  # the bound for saltation vs finite differences of the step map
 ENERGY_RTOL = 1e-6  # work of torques + ground work = change of energy
@@ -52,7 +52,7 @@ def test_step_completes_with_events_at_the_guards(stepped):
 def test_sampled_trajectory_satisfies_the_equations_of_motion(stepped, robot):
     run, _, res = stepped
     traj = sample_step(run, res)
-    assert len(traj["t"]) == 400 and traj["phase"].count("ssp") == 200
+    assert len(traj["t"]) == 2 * SAMPLES_PER_PHASE and traj["phase"].count("ssp") == SAMPLES_PER_PHASE >= 200
     B = robot.actuation_matrix(1)
     worst = 0.0
     for q, v, a, tau, F in zip(traj["q"], traj["v"], traj["a"], traj["tau"], traj["force"]):
