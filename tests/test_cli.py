@@ -145,11 +145,13 @@ def test_check_reports_a_gait_that_is_not_optimized(tmp_path):
 
 
 def test_optimize_end_to_end_then_check(tmp_path):
-    """The main job, short: warm start from the bundled rigid gait at a neighbouring speed (a
-    few SLSQP iterations, the polish, the tight re-solve), the file written, and `check` passes."""
+    """The main job, short: warm start from a bundled rigid gait at a neighbouring speed (a few
+    SLSQP iterations, the polish, the tight re-solve), the file written, and `check` passes.  From
+    the |Lambda| <= 0.9 gait, so that 4 iterations stay inside the default bound 1.0 (the polish
+    restores g = 0, h >= 0 but not the Floquet bound, which a gait on its bound may leave)."""
     from pathlib import Path
 
-    init = Path(__file__).resolve().parent.parent / "gaits" / "rigid_2.0.json"
+    init = Path(__file__).resolve().parent.parent / "gaits" / "rigid_2.0_floquet0.9.json"
     out = subprocess.run([sys.executable, "-m", "hzd_pin", "optimize", "--ground", "rigid", "--speed", "2.05",
                           "--init", str(init), "--max-iterations", "4", "-o", str(tmp_path / "g.json")],
                          capture_output=True, text=True, timeout=600)

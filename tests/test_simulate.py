@@ -51,6 +51,8 @@ from hzd_pin.virtual_constraints import VirtualConstraint
 GAITS_DIR = Path(__file__).resolve().parent.parent / "gaits"
 GAITS = sorted(GAITS_DIR.glob("*.json"))
 STABLE_GAITS = [p for p in GAITS if "floquet0.9" in p.name]
+RIGID_STABLE = GAITS_DIR / "rigid_2.0_floquet0.9.json"  # the rigid-ground tests' gait
+COMPLIANT_STABLE = GAITS_DIR / "compliant_2.0_floquet0.9.json"
 
 ORBIT_TOL = 1e-3  # the brief: distance at each landing below 1e-3 of the state scale (measured ~1e-10)
 # one closed-loop step vs the file's samples: the file is the zero dynamics at rtol 1e-12, the loop
@@ -98,9 +100,7 @@ def unperturbed(request):
 
 @pytest.fixture(scope="module")
 def stable_gait():
-    if not STABLE_GAITS:
-        pytest.skip("no *floquet0.9* gait bundled")
-    return load_gait(STABLE_GAITS[0])
+    return load_gait(RIGID_STABLE)
 
 
 @pytest.fixture(scope="module")
@@ -210,10 +210,20 @@ def _decays(sim):
 
 def test_20_percent_perturbation_decays_with_fast_output_gains(stable_gait):
     """Sect. 6.1.3 with both output poles at -100 1/s: the distance shrinks at every landing and
-    halves (measured 0.241 -> 0.093 over 15 steps on rigid_2.0_floquet0.9, ratio ~0.935/step)."""
+    halves (measured 0.076 -> 0.040 over 10 steps on rigid_2.0_floquet0.9, ratio ~0.93/step)."""
     sim = simulate(stable_gait, 15, perturb=PAPER_PERTURB, seed=0, options=SimulationOptions(**FAST_GAINS))
     assert _decays(sim), (sim.status, sim.step_distance)
     assert abs(sim.step_speed[-1] - stable_gait.speed) < abs(sim.step_speed[0] - stable_gait.speed)
+
+
+def test_20_percent_perturbation_decays_on_compliant_ground_with_fast_output_gains():
+    """The same on peat: after the first landing's transient (the perturbed touchdown) the distance
+    shrinks at every landing and falls below half (measured 0.0063 -> 0.0025 over 10 steps on
+    compliant_2.0_floquet0.9, ~0.9 per step)."""
+    gait = load_gait(COMPLIANT_STABLE)
+    sim = simulate(gait, 10, perturb=PAPER_PERTURB, seed=0, options=SimulationOptions(**FAST_GAINS))
+    d = sim.step_distance
+    assert sim.status == "ok" and np.all(np.diff(d[2:]) < 0) and d[-1] < 0.5 * d[0], (sim.status, d)
 
 
 @pytest.mark.xfail(strict=True, reason="with the paper's literal gains K_P = K_D = 1000 the output poles are -999 and "
@@ -483,7 +493,7 @@ def test_cli_table(monkeypatch, capsys):
 def test_cli_exit_1_on_a_fall(tmp_path, monkeypatch, capsys):
     out = tmp_path / "fall.npz"
     # the paper gains on a 0.9 gait fall already at 20 % (see README); 100 % certainly
-    code = _main(["simulate", str(STABLE_GAITS[0]), "--steps", "10", "--perturb", "1.0", "-o", str(out)], monkeypatch)
+    code = _main(["simulate", str(RIGID_STABLE), "--steps", "10", "--perturb", "1.0", "-o", str(out)], monkeypatch)
     assert code == EXIT_FELL == 1
     assert "FELL" in capsys.readouterr().out
     assert load_simulation(out).fell  # the run is still written
