@@ -33,6 +33,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import OutputError
+from .plots_ground import new_figure
 from .replay import PHASE_FLIGHT, PHASE_SSP, Run
 
 __all__ = [
@@ -58,15 +59,6 @@ CIRCLE_POINTS = 361  # samples of the unit circle
 FLOQUET_LIMIT = 1.25  # axis half-range of the complex plane: the unit circle with a margin
 
 
-def _new_figure(size):
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError as exc:  # pragma: no cover - matplotlib is a dependency
-        raise ImportError("plotting needs matplotlib: pip install matplotlib") from exc
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
 
 
 def _color(i: int) -> str:
@@ -97,7 +89,7 @@ def figure_forces(runs) -> object:
     ``gid = "friction_bound+:<run>:<step>"`` / ``"friction_bound-:..."``); bottom: ``F_1z``.
     Time from the step's touchdown, s; forces in N, world axes, on the foot.
     """
-    fig = _new_figure(WIDE)
+    fig = new_figure(WIDE)
     ax_x, ax_z = fig.subplots(2, 1, sharex=True)
     for i, run in enumerate(runs):
         force = run.stance_force()
@@ -142,7 +134,7 @@ def figure_torques(runs) -> object:
     ``c`` the panel index); a dotted vertical line at each run's take-off.  Time from the
     step's touchdown, s; torques in N m about each joint's axis.
     """
-    fig = _new_figure(WIDE)
+    fig = new_figure(WIDE)
     axes = fig.subplots(2, 2, sharex=True).ravel()
     for i, run in enumerate(runs):
         tau = _role_torques(run)
@@ -185,7 +177,7 @@ def figure_phase_portraits(runs) -> object:
     phases solid (``gid = "portrait:<joint>:<run>"``), discrete transitions dotted.  Angles in
     rad, velocities in rad/s.
     """
-    fig = _new_figure(WIDE)
+    fig = new_figure(WIDE)
     axes = fig.subplots(2, 2).ravel()
     for i, run in enumerate(runs):
         joints = (run.leg_joints[0][0], run.leg_joints[1][0], run.leg_joints[0][1], run.leg_joints[1][1])
@@ -221,7 +213,7 @@ def figure_floquet(runs) -> object:
     The unit circle (solid), each gait's stability bound ``max_floquet`` of the optimizer
     (dashed, when set), the multipliers (markers, ``gid = "floquet:<run>"``).
     """
-    fig = _new_figure(SQUARE)
+    fig = new_figure(SQUARE)
     ax = fig.add_subplot()
     phi = np.linspace(0.0, 2 * np.pi, CIRCLE_POINTS)
     ax.plot(np.cos(phi), np.sin(phi), color="k", lw=1.0, label="unit circle", gid="unit_circle")

@@ -24,13 +24,14 @@ LAW_COLORS = {"silva": "tab:red", "exponential": "tab:blue", "hertz": "lightskyb
 LAW_EQUATIONS = {"silva": "eq. (1b)", "exponential": "eq. (2)", "hertz": "static"}
 
 
-def _new_figure():
+def new_figure(size=FIGURE_SIZE):
+    """A matplotlib Figure on the Agg canvas (no pyplot state), constrained layout."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - matplotlib is a dependency
-        raise ImportError("plotting the ground model needs matplotlib: pip install matplotlib") from exc
-    fig = Figure(figsize=FIGURE_SIZE, layout="constrained")
+        raise ImportError("plotting needs matplotlib: pip install matplotlib") from exc
+    fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
@@ -71,7 +72,7 @@ def plot_force_deformation(grounds, out_dir, drop: DropTest | None = None, hertz
     grounds = list(grounds)
     if not grounds or not all(isinstance(g, CompliantGround) for g in grounds):
         raise TypeError("plot_force_deformation needs a non-empty sequence of CompliantGround")
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     for ground in grounds:
         law = ground.normal
@@ -108,7 +109,7 @@ def plot_drop_fit(fit_result: FitResult, out_dir) -> list[Path]:
         The PNG and PDF written.
     """
     r = fit_result
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     for ground, label in (
         (r.source, f"{r.source.name}: {r.source.normal.model} {LAW_EQUATIONS[r.source.normal.model]}"),
