@@ -121,7 +121,9 @@ class OptimizationOptions:
     # iterations to CoT 0.184 (feasible after the polish); trust-constr 115 iterations to 0.406,
     # still 5e-3 infeasible (its interior point creeps along the many active path constraints)
     method: str = "SLSQP"
-    max_iterations: int = 200
+    # per optimizer stage; SLSQP creeps after ~50 (measured: the bundled gaits' stages ran 50-118), and a
+    # cold compliant start runs three stages, so the default bounds the wall time (--max-iterations)
+    max_iterations: int = 60
     tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
     # accept a point whose scaled max violation is below this: 10x the noise floor of the residuals
     # at the optimizer's rtol 1e-9 (measured ~1e-6); the gait file is then polished to 1e-9 at rtol 1e-12
