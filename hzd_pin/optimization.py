@@ -865,7 +865,10 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
             x0 = _convert(problem, x_r[L.alpha_ssp].reshape(4, 7), x_r[L.alpha_flight].reshape(4, 7), x_r[L.z_ssp],
                           x_r[L.z_flight], x_r[L.t_ssp], x_r[L.t_flight], *rigid.normalisation(x_r))
             if progress is not None:
-                progress({"message": "compliant ground from the rigid gait"})
+                progress({"message": "compliant ground from the rigid gait: restoring feasibility first"})
+            # the rigid optimum is far from feasible on peat (measured: violation ~3e2); SLSQP from
+            # there diverges (CoT 6e8), from the restored point it converges (77 iterations, CoT 0.191)
+            x0 = restore_feasibility(problem, x0, progress=progress)
             return problem, _bounded_after_free(problem, x0, progress)
     x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
     return problem, _bounded_after_free(problem, x0, progress)
