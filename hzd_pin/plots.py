@@ -31,9 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
 from .errors import OutputError
-from .plots_ground import new_figure
+from .plots_ground import new_figure, save_figure
 from .replay import PHASE_FLIGHT, PHASE_SSP, Run
 
 __all__ = [
@@ -48,8 +47,6 @@ __all__ = [
     "PlotResult",
 ]
 
-FIGURE_FORMATS = ("png", "pdf")  # as plots_ground: raster for quick looks, vector for papers
-FIGURE_DPI = 150  # PNG resolution
 WIDE = (8.0, 5.5)  # inches: two-by-two panels
 SQUARE = (5.5, 6.8)  # inches: the complex plane and its legend below
 ROOT_DOF = 3  # q[:3] = [x, z, pitch] of the planar root; the URDF joints follow in model order
@@ -349,16 +346,6 @@ def make_figures(runs) -> dict:
     return {stem: fn(runs) for stem, fn in FIGURES.items()}
 
 
-def _save(fig, out_dir: Path, stem: str) -> list[Path]:
-    paths = []
-    for fmt in FIGURE_FORMATS:
-        path = out_dir / f"{stem}.{fmt}"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=fmt, dpi=FIGURE_DPI)
-        paths.append(path)
-    return paths
-
-
 def write_figures(runs, out_dir) -> PlotResult:
     """Draw every figure of ``runs`` and write each as PNG and PDF into ``out_dir``.
 
@@ -380,6 +367,6 @@ def write_figures(runs, out_dir) -> PlotResult:
     figures = make_figures(runs)
     paths = []
     for stem, fig in figures.items():
-        paths += _save(fig, out_dir, stem)
+        paths += save_figure(fig, out_dir, stem)
     ground_paths, note = ground_figures(runs, out_dir)
     return PlotResult(figures=figures, paths=paths + ground_paths, notes=[note] if note else [])

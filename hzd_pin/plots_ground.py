@@ -36,9 +36,9 @@ def new_figure(size=FIGURE_SIZE):
     return fig
 
 
-def _save(fig, out_dir, stem: str) -> list[Path]:
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+def save_figure(fig, out_dir: Path, stem: str) -> list[Path]:
+    """Write ``fig`` as ``out_dir/stem.{png,pdf}`` (FIGURE_FORMATS), each atomically; the
+    directory must exist."""
     paths = []
     for fmt in FIGURE_FORMATS:
         path = out_dir / f"{stem}.{fmt}"
@@ -46,6 +46,12 @@ def _save(fig, out_dir, stem: str) -> list[Path]:
             fig.savefig(tmp, format=fmt, dpi=FIGURE_DPI)
         paths.append(path)
     return paths
+
+
+def _save(fig, out_dir, stem: str) -> list[Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)  # ground fit --plot DIR creates its directory
+    return save_figure(fig, out_dir, stem)
 
 
 def plot_force_deformation(grounds, out_dir, drop: DropTest | None = None, hertz: bool = True) -> list[Path]:
