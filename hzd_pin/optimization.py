@@ -384,13 +384,13 @@ class GaitProblem:
         docstring.  Returns ``(eq, ineq)`` in the order of :meth:`endpoint_names`."""
         weight, mu = self.mass * GRAVITY, self.ground.mu
         rate_scale = weight / FORCE_RATE_SCALE
-        force = self._force_and_rate(run, z_takeoff)[0]
-        eq, ineq = [force[0] / weight], []
+        takeoff_force, takeoff_rate = self._force_and_rate(run, z_takeoff)
+        eq, ineq = [takeoff_force[0] / weight], []
         for end, z in (("touchdown", z_touchdown), ("takeoff", z_takeoff)):
             kind = self._onset[end]
             if kind is None:
                 continue
-            rate = self._force_and_rate(run, z)[1]
+            rate = takeoff_rate if end == "takeoff" else self._force_and_rate(run, z)[1]
             if kind == "equality":
                 eq.append(rate[0] / rate_scale)
             else:
