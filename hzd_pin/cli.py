@@ -227,10 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
     chk.set_defaults(func=_cmd_check)
 
     from .cli_simulate import register as register_simulate
+    from .cli_study import register as register_study
     from .cli_view import register as register_view
 
     register_simulate(sub)
     register_view(sub)
+    register_study(sub)
     return parser
 
 

@@ -9,7 +9,7 @@ must already exist, and nothing is written when an argument is bad.
 .. code-block:: text
 
     hzd-pin replay GAIT.json|SIM.npz [--steps N] [--html FILE] [--speed-factor F]
-    hzd-pin plot GAIT.json|SIM.npz [MORE.json|.npz ...] --out DIR
+    hzd-pin plot GAIT.json|SIM.npz|STUDY_DIR [MORE ...] --out DIR
 """
 
 from __future__ import annotations
@@ -53,16 +53,46 @@ def _cmd_plot(args) -> int:
     out = Path(args.out)
     if not out.is_dir():
         raise OutputError(f"--out {out}: not an existing directory (create it first)")
+    studies = [Path(p) for p in args.inputs if Path(p).is_dir()]
     runs, robot = [], None
     for path in args.inputs:
+        if Path(path) in studies:
+            continue
         run, robot = load_run(path, robot=robot)
         runs.append(run.first_steps(PLOT_GAIT_STEPS) if run.kind == "gait" else run)
-    result = write_figures(runs, out)
-    for path in result.paths:
+    paths, notes = [], []
+    for folder in studies:
+        found = _plot_study(folder, out)
+        paths += found[0]
+        notes += found[1]
+    if runs:
+        result = write_figures(runs, out)
+        paths, notes = paths + result.paths, notes + result.notes
+    for path in paths:
         print(f"wrote {path}")
-    for note in result.notes:
+    for note in notes:
         print(f"note: {note}", file=sys.stderr)
     return 0
+
+
+def _plot_study(folder: Path, out: Path):
+    """The figures of a study folder (``hzd-pin sweep --out FOLDER``)."""
+    import tomllib
+
+    from .plots_study import study_figures
+    from .robot import FiveLinkRobot
+    from .study import STUDY_FILE, load_table
+
+    if not (folder / STUDY_FILE).is_file():
+        raise HzdPinError(f"{folder}: a directory but not a study folder (no {STUDY_FILE}; made by hzd-pin sweep)")
+    try:
+        urdf = tomllib.loads((folder / STUDY_FILE).read_text(encoding="utf-8")).get("urdf") or None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise HzdPinError(f"{folder / STUDY_FILE}: not a readable study file ({exc})") from None
+    records = load_table(folder)
+    if not records:
+        raise HzdPinError(f"{folder}: no finished points yet")
+    return study_figures(records, out, FiveLinkRobot(urdf).mass)
 
 
 def register(subparsers) -> None:
@@ -87,6 +117,7 @@ def register(subparsers) -> None:
         description="Write PNG and PDF of: stance-foot forces with the friction bound (Fig. 14), actuator "
                     "torques (Fig. 15), joint phase portraits (Fig. 11), Floquet multipliers, and for "
                     "compliant grounds the ground laws (Figs. 1, 6).  Several inputs are overlaid.")
-    plot.add_argument("inputs", nargs="+", metavar="INPUT", help="gait files and/or simulations (.json, .npz)")
+    plot.add_argument("inputs", nargs="+", metavar="INPUT",
+                      help="gait files and/or simulations (.json, .npz), or study folders (hzd-pin sweep --out)")
     plot.add_argument("--out", metavar="DIR", required=True, help="existing directory for the figures")
     plot.set_defaults(func=_cmd_plot)

@@ -17,7 +17,7 @@ from .gait import Gait, Trajectory, robot_record
 from .robot import GRAVITY
 from .step import HybridRunner, StepResult, sample_step
 
-__all__ = ["cost_of_transport", "phase_work", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
+__all__ = ["cost_of_transport", "phase_work", "gauss_legendre_nodes", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
 
 QUADRATURE_PANELS = 200  # per phase; the positive part max(0, P) kinks where a power changes sign
 QUADRATURE_ORDER = 5  # Gauss-Legendre points per panel
@@ -30,6 +30,16 @@ Z_FLIGHT_COORDINATES = ["x_CM [m]", "z_CM [m]", "theta_HAT [rad]", "xdot_CM [m/s
                         "sigma_CM [kg m^2/s]"]
 
 
+def gauss_legendre_nodes(duration: float, panels: int = QUADRATURE_PANELS, points: int = QUADRATURE_ORDER):
+    """Nodes and weights of composite Gauss-Legendre quadrature on ``[0, duration]``:
+    ``panels`` equal panels of ``points`` nodes each; ``(times, weights)``, both flat."""
+    nodes, weights = np.polynomial.legendre.leggauss(points)
+    edges = np.linspace(0.0, duration, panels + 1)
+    half = 0.5 * np.diff(edges)
+    times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
+    return times, (half[:, None] * weights).ravel()
+
+
 def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = QUADRATURE_PANELS,
                points: int = QUADRATURE_ORDER, exact: bool = True) -> tuple[float, float]:
     """``(positive, negative)`` actuator work (J) of one phase: composite Gauss-Legendre
@@ -38,11 +48,7 @@ def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = 
     postures from Pinocchio, else from the phase's Chebyshev table (equal to ~1e-13, faster)."""
     robot = runner.robot
     idx, sign = robot.qb_index(1), robot.qb_sign(1)
-    nodes, weights = np.polynomial.legendre.leggauss(points)
-    edges = np.linspace(0.0, duration, panels + 1)
-    half = 0.5 * np.diff(edges)
-    times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
-    w = (half[:, None] * weights).ravel()
+    times, w = gauss_legendre_nodes(duration, panels, points)
     P = np.empty((len(times), 4))
     for k, t in enumerate(times):
         fs = phase.full_state(sol(t)[:phase.dim], exact=exact)
@@ -85,7 +91,10 @@ def gait_parameters(runner: HybridRunner, step: StepResult) -> dict:
 
 def build_gait(runner: HybridRunner, step: StepResult, speed: float, floquet: FloquetResult,
                solver: dict | None = None) -> Gait:
-    """The gait file of a (periodic) step."""
+    """The gait file of a (periodic) step, with its energy balance (:mod:`hzd_pin.energy`)
+    under the extra key ``energy``."""
+    from .energy import step_energy  # energy builds on phase_work above
+
     robot = runner.robot
     samples = sample_step(runner, step)
     # tau in the file is about each URDF joint's own axis (GAIT_FORMAT.md / hzd_pin.gait)
@@ -106,5 +115,6 @@ def build_gait(runner: HybridRunner, step: StepResult, speed: float, floquet: Fl
         parameters=gait_parameters(runner, step),
         solver=solver,
         trajectory=Trajectory(**samples),
-        extra={"work": {"positive_J": work["positive_work"], "negative_J": work["negative_work"]}},
+        extra={"work": {"positive_J": work["positive_work"], "negative_J": work["negative_work"]},
+               "energy": step_energy(runner, step).to_dict()},
     )

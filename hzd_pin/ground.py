@@ -65,6 +65,8 @@ arrays accordingly.
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import os
 import textwrap
@@ -90,6 +92,8 @@ __all__ = [
     "SilvaTangential",
     "CompliantGround",
     "RigidGround",
+    "scale_stiffness",
+    "toml_text",
     "NORMAL_LAWS",
     "TANGENTIAL_LAWS",
     "GROUND_KINDS",
@@ -657,6 +661,28 @@ class RigidGround:
 GROUND_KINDS = {"compliant": CompliantGround, "rigid": RigidGround}
 
 
+def scale_stiffness(ground: CompliantGround, factor: float) -> CompliantGround:
+    """``ground`` with every law's stiffness ``K`` and damping ``B`` multiplied by ``factor``
+    (the stiffness-continuation study toward rigid ground; paper Sect. 6.1.2).
+
+    The exponential law's ``eta`` (s/m) is a rate sensitivity, not a damping coefficient: its
+    damping force ``K (exp(eta dz_dot) - 1) dz**nu`` scales with ``K`` already, so it is kept;
+    exponents and ``delta_max`` are kept.  ``factor`` 1 returns an equal ground.
+    """
+    if not isinstance(ground, CompliantGround):
+        raise GroundModelError(f"ground '{ground.name}' is {ground.kind}: only a compliant ground has a stiffness")
+    factor = _check_param("stiffness", "factor", factor, 0.0, False)
+
+    def scaled(law):
+        changes = {key: getattr(law, key) * factor for key in ("K", "B") if hasattr(law, key)}
+        return dataclasses.replace(law, **changes)
+
+    return dataclasses.replace(
+        ground, name=ground.name if factor == 1.0 else f"{ground.name}_x{factor:g}",
+        normal=scaled(ground.normal), tangential=scaled(ground.tangential),
+        description=f"{ground.name} with K and B scaled by {factor:g}" if factor != 1.0 else ground.description)
+
+
 def peat_silva(delta_max: float = PEAT_DELTA_MAX) -> CompliantGround:
     """The literature peat ground: eqs. (1a)-(1b) with Silva et al.'s parameters.
 
@@ -893,8 +919,14 @@ def ground_toml_text(ground, provenance=None, description=None, comment=None) ->
         top["tangential"] = ground.tangential.to_dict()
     if provenance:
         top["provenance"] = dict(provenance)
+    return toml_text(top, comment)
+
+
+def toml_text(table: Mapping, comment: str | None = None) -> str:
+    """A TOML document of ``table`` (scalars, lists of scalars, nested tables; floats written
+    to round-trip exactly), after ``comment`` as ``#`` lines."""
     lines: list[str] = [f"# {line}".rstrip() for line in (comment or "").splitlines()]
-    _toml_table(lines, None, top)
+    _toml_table(lines, None, table)
     return "\n".join(lines) + "\n"
 
 

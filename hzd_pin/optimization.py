@@ -63,6 +63,13 @@ __all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize
 # constraint then holds between samples too -- measured on a compliant SSP: the refined minimum
 # is within 1.4e-5 m g of the minimum over a 20000-point grid, below it, i.e. conservative)
 CONSTRAINT_CELLS, CELL_POINTS = 30, 4
+# where a path constraint is active along an arc (not at an isolated minimum) the optimizer holds
+# it at the grid points only, and it dips between them (the parabola through three zeros has no
+# vertex).  Measured on a rigid 2.0 m/s |Lambda| <= 0.9 gait: the friction cone dipped to -3.4e-6
+# (5e-4 N) between grid points, above the gait-file verifier's 1e-6 m g.  The rows therefore hold
+# h >= PATH_BACKOFF (scaled; 7e-4 N of force, 50 nm of foot height), which covers such dips; the
+# check's margin tolerance (1e-5) accepts points optimized without it.
+PATH_BACKOFF = 5e-6
 WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
 FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
 MIN_PHASE_DURATION = 0.02  # s; a phase shorter than this is not a phase of a running gait
@@ -187,6 +194,11 @@ class GaitProblem:
         self._dropped = {which: self._dropped_rows(which, names)
                          for which, names in (("ssp", SSP_CONSTRAINTS), ("flight", FLIGHT_CONSTRAINTS))}
         self._onset = self._onset_kinds()
+        # on rigid ground the stance foot is pinned: h3 is identically 0, a row to keep (the
+        # layout is the same on both grounds) but not to back off (0 >= PATH_BACKOFF never holds)
+        self._backoff = {"ssp": np.array([0.0 if (self.kind == "rigid" and name.startswith("h3")) else PATH_BACKOFF
+                                          for name in SSP_CONSTRAINTS]),
+                         "flight": np.full(len(FLIGHT_CONSTRAINTS), PATH_BACKOFF)}
 
     def _dropped_rows(self, which: str, names) -> dict:
         """``{0: rows, -1: rows}``: indices of the path rows a contact end forces to zero at the
@@ -264,7 +276,7 @@ class GaitProblem:
     def _cell_minima(self, which: str, values) -> np.ndarray:
         """Rows of the path constraints from their values on the phase grid, (G+1, n_rows):
         the minimum over each cell, with the parabolic vertex between grid points (see
-        CONSTRAINT_CELLS); cell-major, flattened."""
+        CONSTRAINT_CELLS) less PATH_BACKOFF; cell-major, flattened."""
         values = np.array(values, dtype=float)
         for k, rows in self._dropped[which].items():
             values[k, rows] = np.inf  # forced to 0 by a contact end: not a constraint there
@@ -276,7 +288,7 @@ class GaitProblem:
             vertex = mid - (right - left) ** 2 / (8.0 * np.where(local_min, curvature, 1.0))
         refined[1:-1] = np.where(local_min, np.minimum(mid, vertex), mid)
         cells = [refined[c * CELL_POINTS:(c + 1) * CELL_POINTS + 1].min(axis=0) for c in range(CONSTRAINT_CELLS)]
-        return np.concatenate(cells)
+        return (np.array(cells) - self._backoff[which]).ravel()
 
     def _path_constraints(self, run: HybridRunner, which: str, z) -> list:
         """h at one sample, scaled to O(1), feasible when >= 0 (eqs. 21-22)."""
@@ -615,16 +627,19 @@ def _feasibility_step(eq, ineq, Je, Ji, lower, upper):
     return res.x
 
 
-def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None, tolerance: float = 1e-10):
+def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None, tolerance: float = 1e-10,
+                        keep_floquet: bool = False):
     """Projected (Gauss-)Newton on the constraints ``g = 0, h >= 0`` in scaled variables: each
     iteration takes the minimum-norm step of the linearised constraints (equalities and *all*
     inequalities, so an inactive one is not driven across zero by the step) inside a trust
     region, with a backtracking line search on the max scaled violation.  Converges
     quadratically near a regular feasible point.  The cold-start phase before the optimizer
-    and its final polish.  ``max_iterations`` counts Jacobian evaluations.  Returns the restored x."""
+    and its final polish.  ``max_iterations`` counts Jacobian evaluations.  ``keep_floquet``: the
+    stability bound h_Lambda is one of the constraints (the polish of an optimized point, which
+    is near it); else it is left out.  Returns the restored x."""
     from dataclasses import replace
 
-    if problem.options.max_floquet is not None:
+    if problem.options.max_floquet is not None and not keep_floquet:
         # restore g = 0, h >= 0 first: the Floquet bound (non-smooth, and huge far from an orbit)
         # would dominate; the optimizer imposes it afterwards
         problem = GaitProblem(problem.robot, problem.ground, problem.speed, replace(problem.options, max_floquet=None))
@@ -742,7 +757,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     if viol > opts.constraint_tolerance and problem.evaluate(x)["ok"]:
         # the quasi-Newton SQP leaves small violations; a projected-Newton polish removes them
         # (it moves the point along the constraint manifold only as far as needed)
-        polished = restore_feasibility(problem, x, max_iterations=POLISH_ITERATIONS)
+        polished = restore_feasibility(problem, x, max_iterations=POLISH_ITERATIONS, keep_floquet=True)
         if violations(problem, polished)[0] < viol:
             x = polished
             viol, worst = violations(problem, x)
@@ -798,7 +813,8 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
     if result is not None and result.success:
         # polish the constraints at the file's tolerance: the optimizer's rtol leaves ~1e-6
         # mismatches of the joint rates that the gait file's own physics check would see
-        x = restore_feasibility(tight, x, max_iterations=FILE_POLISH_ITERATIONS, tolerance=FILE_POLISH_TOLERANCE)
+        x = restore_feasibility(tight, x, max_iterations=FILE_POLISH_ITERATIONS, tolerance=FILE_POLISH_TOLERANCE,
+                                keep_floquet=True)
     run = tight.runner(x)
     z_star = x[L.z_ssp]
     first = run.step(z_star)

@@ -1,0 +1,626 @@
+"""Parameter studies: sweeps of optimized gaits with continuation (paper Sect. 6, Figs. 9-13).
+
+Data flow::
+
+    StudyParameters ──► points ──► chains ──► executor (process pool | Dask) ──► solve_point
+          │                                                                        │
+      study.toml                         gaits/<key>.json + points/<key>.json ◄────┘
+                                                     │
+                                           table.csv (+ table.parquet)
+
+* A **point** is one optimization problem (eq. 24): a ground (optionally with its stiffness
+  scaled, :func:`hzd_pin.ground.scale_stiffness`), a Floquet bound and a speed.
+* A **series** is the points that differ only in the continuation variable (``speed`` for
+  the speed sweeps, ``stiffness`` for the stiffness continuation); it is cut into contiguous
+  **chains** of at most ``chain_length`` points.  A chain is the unit of parallel work: it
+  starts at its point nearest to a seed gait (warm start from the seed) and walks outward,
+  each point warm-started from its converged neighbour in the chain (continuation); with no
+  converged neighbour it starts from the seed, and when that fails from a cold start.
+* The client (this process) keeps every chain's state, submits one point per chain at a
+  time, and writes each result as it arrives -- the gait file first, then the point record
+  (atomically, so a record means its gait exists), then the table.  Workers only compute,
+  so a Dask cluster needs no shared file system.  Re-running the same study resumes: points
+  with a record are skipped (failed ones too, with their reason; ``retry_failed`` re-runs
+  them).  A killed run loses only the points in flight.
+
+The chains depend on ``chain_length`` and the seeds, never on the number of workers: the
+same study gives the same table on 1 or N workers, on the pool or on Dask.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_open, atomic_path
+from .errors import HzdPinError
+
+__all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "study_points", "study_chains",
+           "load_table", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE", "bundled_seeds", "DaskExecutor", "StudyError"]
+
+STUDY_FILE = "study.toml"
+TABLE_COLUMNS = (
+    "key", "ground", "ground_kind", "stiffness", "max_floquet", "speed", "status", "reason", "start",
+    "cost_of_transport", "step_length_m", "step_frequency_hz", "t_ssp_s", "t_flight_s", "max_abs_floquet",
+    "peak_normal_force_bw", "positive_actuator_J", "negative_actuator_J", "ground_damping_J", "impact_loss_J",
+    "dissipated_J", "energy_residual_J", "iterations", "evaluations", "wall_time_s", "gait_file",
+)
+CONTINUATION = ("speed", "stiffness")
+MAX_POINTS = 2000  # a study larger than this is a typo in --speeds
+THREAD_LIMITS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # one core per worker process
+
+
+class StudyError(HzdPinError):
+    """A study that cannot run as asked (bad parameters, another study in the folder)."""
+
+
+# ------------------------------------------------------------------ parameters
+def parse_speeds(text: str) -> tuple[float, ...]:
+    """``"1.8:3.3:0.1"`` (start:stop:step, stop included) or ``"2.0,2.5"`` -> speeds, m/s."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if not step > 0 or stop < start:
+                raise ValueError
+            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            if n > MAX_POINTS:
+                raise StudyError(f"--speeds {text}: {n} speeds; at most {MAX_POINTS}")
+            values = [round(start + k * step, 10) for k in range(n)]
+        else:
+            values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise StudyError(f"--speeds must be START:STOP:STEP (STEP > 0, STOP >= START) or a comma list, got {text!r}") \
+            from None
+    if not values:
+        raise StudyError(f"--speeds {text!r} gives no speed")
+    return tuple(values)
+
+
+@dataclass(frozen=True)
+class StudyParameters:
+    """Everything that defines a study (kept in the output folder as ``study.toml``).
+
+    grounds : ground names (``hzd-pin ground show``) or TOML files; ``"rigid"`` is rigid ground
+    speeds : m/s
+    max_floquet : bounds on max |Lambda| (eq. 23), one series each; ``inf``: unconstrained
+    stiffness : factors on the compliant laws' K and B (1: the ground as given); rigid
+        grounds ignore them
+    continuation : the variable a chain walks along, ``"speed"`` or ``"stiffness"``
+    chain_length : points per chain (the unit of parallel work)
+    seeds : folder of gait files to start chains from (default: the bundled ``gaits/``); ``""``: none
+    cold_fallback : when a point's warm starts fail, try a cold start (rigid first, ~10 min on peat)
+    """
+
+    grounds: tuple = ("rigid", "peat")
+    speeds: tuple = (2.0,)
+    max_floquet: tuple = (1.0,)
+    stiffness: tuple = (1.0,)
+    continuation: str = "speed"
+    chain_length: int = 16
+    urdf: str = ""
+    seeds: str | None = None
+    cold_fallback: bool = True
+    method: str = "SLSQP"
+    max_iterations: int = 60
+    swing_clearance: float = 0.02
+    min_flight_time: float = 0.0
+
+    def __post_init__(self):
+        from .optimization import METHODS
+
+        for name in ("grounds", "speeds", "max_floquet", "stiffness"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        object.__setattr__(self, "max_floquet", tuple(float(b) for b in self.max_floquet))
+        if not self.grounds:
+            raise StudyError("a study needs at least one ground")
+        if not self.speeds or not all(0.3 <= v <= 6.0 for v in self.speeds):
+            raise StudyError(f"speeds must be in [0.3, 6] m/s, got {list(self.speeds)}")
+        if not self.max_floquet or not all(b > 0 for b in self.max_floquet):
+            raise StudyError(f"max_floquet bounds must be > 0 (inf: none), got {list(self.max_floquet)}")
+        if not self.stiffness or not all(0 < k < 1e6 for k in self.stiffness):
+            raise StudyError(f"stiffness factors must be in (0, 1e6), got {list(self.stiffness)}")
+        if self.continuation not in CONTINUATION:
+            raise StudyError(f"continuation must be one of {', '.join(CONTINUATION)}, got {self.continuation!r}")
+        if not 1 <= self.chain_length <= MAX_POINTS:
+            raise StudyError(f"chain_length must be in [1, {MAX_POINTS}], got {self.chain_length}")
+        if self.method not in METHODS:
+            raise StudyError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if not 1 <= self.max_iterations <= 10000:
+            raise StudyError(f"max_iterations must be in [1, 10000], got {self.max_iterations}")
+        if not 0.0 <= self.swing_clearance <= 0.2:
+            raise StudyError(f"swing_clearance must be in [0, 0.2] m, got {self.swing_clearance}")
+        if not 0.0 <= self.min_flight_time <= 0.5:
+            raise StudyError(f"min_flight_time must be in [0, 0.5] s, got {self.min_flight_time}")
+
+    # a TOML document has no null and no tuple: "" for no seeds folder, lists for tuples
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["seeds"] = str(bundled_seeds()) if self.seeds is None else self.seeds
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StudyParameters:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise StudyError(f"unknown study parameters: {', '.join(unknown)}")
+        return cls(**d)
+
+
+def bundled_seeds() -> Path:
+    """The reference gaits shipped with the repository (``gaits/``)."""
+    return Path(__file__).resolve().parent.parent / "gaits"
+
+
+@dataclass(frozen=True)
+class Point:
+    """One optimization problem of a study."""
+
+    ground: str  # a name or TOML file, as in StudyParameters.grounds
+    ground_name: str  # the loaded ground's name (file names, table)
+    kind: str  # "rigid" | "compliant"
+    max_floquet: float  # inf: unconstrained
+    speed: float
+    stiffness: float  # 1 on rigid ground
+
+    @property
+    def key(self) -> str:
+        bound = "free" if math.isinf(self.max_floquet) else f"{self.max_floquet:g}"
+        stiff = "" if self.kind == "rigid" else f"_k{self.stiffness:g}"
+        return f"{self.ground_name}{stiff}_L{bound}_v{self.speed:.3f}"
+
+    def value(self, variable: str) -> float:
+        return self.speed if variable == "speed" else self.stiffness
+
+
+@dataclass(frozen=True)
+class Chain:
+    """Points walked in ``order`` (indices into ``points``): from ``order[0]`` outward."""
+
+    points: tuple
+    order: tuple
+    # for each position in order, the position in order of its warm-start neighbour (-1: the seed)
+    parent: tuple
+
+
+def _ground_of(spec: str, stiffness: float = 1.0):
+    from .ground import load_ground, scale_stiffness
+
+    ground = load_ground(spec)
+    if ground.kind == "compliant" and stiffness != 1.0:
+        ground = scale_stiffness(ground, stiffness)
+    return ground
+
+
+def study_points(params: StudyParameters) -> list[Point]:
+    """Every point of the study, series by series."""
+    points = []
+    for spec in params.grounds:
+        base = _ground_of(spec)
+        factors = (1.0,) if base.kind == "rigid" else params.stiffness
+        for bound in params.max_floquet:
+            for k in factors:
+                for v in params.speeds:
+                    points.append(Point(spec, base.name, base.kind, bound, float(v), float(k)))
+    keys = [p.key for p in points]
+    if len(set(keys)) != len(keys):
+        raise StudyError("the study has repeated points (a speed, bound or stiffness given twice)")
+    if len(points) > MAX_POINTS:
+        raise StudyError(f"the study has {len(points)} points; at most {MAX_POINTS}")
+    return points
+
+
+def _seed_value(params: StudyParameters, seeds: list, point: Point) -> float:
+    """Where along the continuation variable the chains of ``point``'s series start."""
+    if params.continuation == "stiffness":
+        return 1.0  # the seeds are gaits on the ground as given
+    best = _nearest_seed(seeds, point)
+    return best[1]["speed"] if best else point.speed
+
+
+def study_chains(params: StudyParameters, seeds: list | None = None) -> list[Chain]:
+    """The chains of the study: each series (points equal but for the continuation variable),
+    sorted along it and cut into contiguous blocks of ``chain_length``; a block is walked
+    from its point nearest to the seed value, first upward, then downward from the start."""
+    seeds = _read_seeds(params) if seeds is None else seeds
+    var = params.continuation
+    series: dict = {}
+    for p in study_points(params):
+        other = (p.ground, p.max_floquet, p.stiffness if var == "speed" else p.speed)
+        series.setdefault(other, []).append(p)
+    chains = []
+    for members in series.values():
+        members.sort(key=lambda p: p.value(var))
+        target = _seed_value(params, seeds, members[0])
+        scale = math.log if var == "stiffness" else (lambda v: v)
+        for start in range(0, len(members), params.chain_length):
+            block = tuple(members[start:start + params.chain_length])
+            first = min(range(len(block)), key=lambda i: abs(scale(block[i].value(var)) - scale(target)))
+            order = [first, *range(first + 1, len(block)), *range(first - 1, -1, -1)]
+            parent = [-1] + [k - 1 for k in range(1, len(block) - first)] + \
+                     [0 if j == 0 else len(block) - first + j - 1 for j in range(first)]
+            chains.append(Chain(block, tuple(order), tuple(parent)))
+    return chains
+
+
+# ----------------------------------------------------------------------- seeds
+def _read_seeds(params: StudyParameters) -> list:
+    """``[(path, summary)]`` of the seed folder's gait files (unreadable files are skipped)."""
+    from .gait import load_gait
+
+    folder = bundled_seeds() if params.seeds is None else (Path(params.seeds) if params.seeds else None)
+    if folder is None or not folder.is_dir():
+        return []
+    out = []
+    for path in sorted(folder.glob("*.json")):
+        try:
+            gait = load_gait(path)
+        except HzdPinError:
+            continue
+        bound = gait.solver.get("max_floquet")
+        out.append((str(path), {"kind": gait.ground.get("kind"), "speed": gait.speed,
+                                "max_floquet": math.inf if bound is None else float(bound)}))
+    return out
+
+
+def _nearest_seed(seeds: list, point: Point):
+    """The seed of the same ground kind closest in (bound, speed), or None."""
+    same = [s for s in seeds if s[1]["kind"] == point.kind]
+    if not same:
+        return None
+
+    def distance(seed):
+        b = seed[1]["max_floquet"]
+        gap = 0.0 if b == point.max_floquet else (1.0 if math.isinf(b) or math.isinf(point.max_floquet)
+                                                  else abs(b - point.max_floquet))
+        return (gap, abs(seed[1]["speed"] - point.speed))
+
+    return min(same, key=distance)
+
+
+# ------------------------------------------------------------------- one point
+def _options(params: StudyParameters, point: Point):
+    from .optimization import OptimizationOptions
+
+    return OptimizationOptions(method=params.method, max_iterations=params.max_iterations,
+                               max_floquet=None if math.isinf(point.max_floquet) else point.max_floquet,
+                               swing_clearance=params.swing_clearance, min_flight_time=params.min_flight_time)
+
+
+def _summary(gait, mass: float) -> dict:
+    """The table's figures of one gait (the energy terms from its ``energy`` record)."""
+    from .robot import GRAVITY
+
+    energy = gait.extra.get("energy", {})
+    force = np.asarray(gait.trajectory.force)
+    return {
+        "cost_of_transport": gait.cost_of_transport, "step_length_m": gait.step_length,
+        "step_frequency_hz": 1.0 / (gait.t_ssp + gait.t_flight), "t_ssp_s": gait.t_ssp, "t_flight_s": gait.t_flight,
+        "max_abs_floquet": gait.floquet["max_abs"], "peak_normal_force_bw": float(force[:, 1].max()) / (mass * GRAVITY),
+        **{name: energy.get(key) for name, key in (
+            ("positive_actuator_J", "positive_actuator_J"), ("negative_actuator_J", "negative_actuator_J"),
+            ("ground_damping_J", "ground_damping_J"), ("impact_loss_J", "impact_loss_J"),
+            ("dissipated_J", "dissipated_J"), ("energy_residual_J", "residual_J"))},
+        **{key: gait.solver.get(key) for key in ("iterations", "evaluations", "wall_time_s")},
+    }
+
+
+def solve_point(params_dict: dict, point_dict: dict, starts: list) -> dict:
+    """Optimize one point; the worker's task (plain dicts in and out, so any executor ships it).
+
+    ``starts`` are the warm starts to try in order, each ``(label, gait dict)``; then, with
+    ``cold_fallback``, a cold start.  Returns the point record with the gait (as a dict)
+    under ``"gait"`` when converged; a failure is a record with its reason, never an exception.
+    """
+    from .gait import gait_from_dict, gait_to_dict
+    from .optimization import gait_from_solution, solve
+    from .robot import FiveLinkRobot
+
+    for name in THREAD_LIMITS:
+        os.environ.setdefault(name, "1")
+    params, point = StudyParameters.from_dict(params_dict), Point(**point_dict)
+    t0 = time.perf_counter()
+    record = {"key": point.key, "status": "failed", "reason": "", "start": ""}
+    reasons = []
+    try:
+        robot = FiveLinkRobot(params.urdf or None)
+        ground = _ground_of(point.ground, point.stiffness)
+        options = _options(params, point)
+        attempts = list(starts) + ([("cold", None)] if params.cold_fallback else [])
+        for label, init in attempts:
+            try:
+                problem, result = solve(robot, ground, point.speed, options,
+                                        init=None if init is None else gait_from_dict(init, source=label))
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
+                reasons.append(f"{label}: {exc}")
+                continue
+            if not result.success:
+                worst = ", ".join(f"{n} ({v:.1e})" for n, v in result.worst_constraints[:2])
+                reasons.append(f"{label}: infeasible (max violation {result.max_violation:.1e}: {worst})")
+                continue
+            gait = gait_from_solution(problem, result.x, result)[0]
+            gait = replace(gait, solver={**gait.solver, "study_start": label})
+            record.update(status="converged", start=label, **_summary(gait, robot.mass), gait=gait_to_dict(gait))
+            break
+    except Exception as exc:  # noqa: BLE001 - a point's failure is data, not a crash of the study
+        reasons.append(f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})")
+    record["reason"] = "; ".join(reasons)[:2000]
+    record["point_wall_time_s"] = time.perf_counter() - t0
+    return record
+
+
+# ---------------------------------------------------------------- the client
+def _study_file_check(params: StudyParameters, out: Path) -> None:
+    """Write ``study.toml``, or make sure the one there is this study (resume)."""
+    from .ground import toml_text
+
+    path = out / STUDY_FILE
+    mine = params.to_dict()
+    if path.exists():
+        import tomllib
+
+        try:
+            theirs = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise StudyError(f"{path}: not a readable study file ({exc})") from None
+        differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if differ:
+            raise StudyError(f"{out} holds another study ({STUDY_FILE} differs in {', '.join(differ)}); "
+                             "use another --out or the same parameters to resume")
+        return
+    with atomic_open(path) as fh:
+        fh.write(toml_text(mine, "hzd-pin study parameters (hzd_pin.study.StudyParameters); re-run the same "
+                                 "command to resume"))
+
+
+def load_table(out) -> list[dict]:
+    """The point records of a study folder (``points/*.json``), in study order where known."""
+    folder = Path(out) / "points"
+    records = []
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        try:
+            records.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, ValueError):
+            continue  # not a record of ours (a record is written atomically: never partial)
+    return records
+
+
+def _row(record: dict) -> list:
+    def cell(value):
+        if value is None:
+            return ""
+        if isinstance(value, float):
+            return repr(value)
+        return str(value)
+
+    return [cell(record.get(c)) for c in TABLE_COLUMNS]
+
+
+def _write_table(out: Path, records: list[dict], order: list[str]) -> list[Path]:
+    """``table.csv`` (and ``table.parquet`` with pyarrow) from the records, in study order."""
+    rank = {key: i for i, key in enumerate(order)}
+    records = sorted(records, key=lambda r: rank.get(r["key"], len(rank)))
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(TABLE_COLUMNS)
+    for record in records:
+        writer.writerow(_row(record))
+    written = [out / "table.csv"]
+    with atomic_open(written[0]) as fh:
+        fh.write(buffer.getvalue())
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return written
+    columns = {c: [r.get(c) for r in records] for c in TABLE_COLUMNS}
+    with atomic_path(out / "table.parquet") as tmp:
+        pq.write_table(pa.table(columns), tmp)
+    written.append(out / "table.parquet")
+    return written
+
+
+def _save_result(out: Path, point: Point, record: dict) -> dict:
+    """The gait file first, then the record (both atomic): a record means its gait is there."""
+    from .gait import gait_from_dict, save_gait
+
+    record = dict(record, **{"ground": point.ground_name, "ground_kind": point.kind, "stiffness": point.stiffness,
+                             "max_floquet": point.max_floquet, "speed": point.speed})
+    gait = record.pop("gait", None)
+    if gait is not None:
+        name = f"gaits/{point.key}.json"
+        save_gait(gait_from_dict(gait, source=point.key), out / name)
+        record["gait_file"] = name
+    if math.isinf(record["max_floquet"]):
+        record["max_floquet"] = "inf"  # JSON has no infinity
+    with atomic_open(out / "points" / f"{point.key}.json") as fh:
+        json.dump(record, fh, indent=1, sort_keys=True)
+        fh.write("\n")
+    return record
+
+
+class _ChainWalk:
+    """The state of one chain: which point is next and where it warm-starts from."""
+
+    def __init__(self, chain: Chain, seed, done: dict, out: Path):
+        self.chain, self.seed, self.done, self.out = chain, seed, done, out
+        self.position = 0
+
+    def _gait_of(self, point: Point):
+        record = self.done.get(point.key)
+        if not record or record.get("status") != "converged":
+            return None
+        return json.loads((self.out / record["gait_file"]).read_text(encoding="utf-8"))
+
+    def next_task(self, retry_failed: bool):
+        """``(point, starts)`` of the next point to compute, or None when the chain is done."""
+        c = self.chain
+        while self.position < len(c.order):
+            point = c.points[c.order[self.position]]
+            record = self.done.get(point.key)
+            if record is None or (retry_failed and record.get("status") != "converged"):
+                break
+            self.position += 1
+        else:
+            return None
+        starts, parent = [], c.parent[self.position]
+        while parent >= 0:  # the nearest converged point back along the walk
+            neighbour = c.points[c.order[parent]]
+            gait = self._gait_of(neighbour)
+            if gait is not None:
+                starts.append((f"warm from {neighbour.key}", gait))
+                break
+            parent = c.parent[parent]
+        if self.seed is not None:
+            from .gait import gait_to_dict, load_gait
+
+            starts.append((f"seed {Path(self.seed[0]).name}", gait_to_dict(load_gait(self.seed[0]))))
+        return point, starts
+
+    def finished(self, record: dict) -> None:
+        self.done[record["key"]] = record
+        self.position += 1
+
+
+def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Executor | None = None,
+              progress: bool = True, retry_failed: bool = False) -> list[dict]:
+    """Run (or resume) a study into the folder ``out``; returns the point records.
+
+    ``executor``: any ``concurrent.futures.Executor`` (e.g. ``dask.distributed.Client(...).
+    get_executor()``); default a local process pool of ``workers`` processes (``workers`` 1:
+    in this process).  Every finished point is on disk before the next is submitted; the
+    table is rewritten after each.  Ctrl-C stops the run keeping the finished points.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    if not out.parent.is_dir():
+        raise StudyError(f"cannot write {out}: directory {out.parent} does not exist")
+    seeds = _read_seeds(params)
+    points = study_points(params)
+    chains = study_chains(params, seeds)
+    out.mkdir(exist_ok=True)
+    (out / "points").mkdir(exist_ok=True)
+    (out / "gaits").mkdir(exist_ok=True)
+    _study_file_check(params, out)
+    done = {r["key"]: r for r in load_table(out)}
+    order = [p.key for p in points]
+    walks = [_ChainWalk(c, _nearest_seed(seeds, c.points[c.order[0]]), done, out) for c in chains]
+    params_dict = asdict(params)
+    finished = sum(1 for k in order if k in done and not (retry_failed and done[k].get("status") != "converged"))
+    bar = tqdm(total=len(points), initial=finished, desc="hzd-pin sweep", unit="point", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+    own = executor is None and workers > 1
+    if own:
+        import multiprocessing
+
+        for name in THREAD_LIMITS:  # the workers inherit it: one core each
+            os.environ.setdefault(name, "1")
+        executor = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        if executor is None:
+            _run_serial(walks, params_dict, out, bar, retry_failed, order)
+        else:
+            _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor)
+    finally:
+        bar.close()
+        if own:
+            processes = list((getattr(executor, "_processes", None) or {}).values())
+            executor.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()  # points in flight are lost by design; finished ones are on disk
+    records = load_table(out)
+    _write_table(out, records, order)
+    return records
+
+
+def _finish(walk: _ChainWalk, point: Point, record: dict, out: Path, bar, order) -> None:
+    record = _save_result(out, point, record)
+    walk.finished(record)
+    _write_table(out, list(walk.done.values()), order)
+    bar.set_postfix_str(f"{point.key}: {record['status']}", refresh=False)
+    bar.update(1)
+
+
+def _run_serial(walks, params_dict, out, bar, retry_failed, order) -> None:
+    for walk in walks:
+        while (task := walk.next_task(retry_failed)) is not None:
+            point, starts = task
+            _finish(walk, point, solve_point(params_dict, asdict(point), starts), out, bar, order)
+
+
+def _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor) -> None:
+    active = {}
+
+    def submit(walk):
+        task = walk.next_task(retry_failed)
+        if task is not None:
+            point, starts = task
+            active[executor.submit(solve_point, params_dict, asdict(point), starts)] = (walk, point)
+
+    for walk in walks:
+        submit(walk)
+    while active:
+        finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
+        for future in finished:
+            walk, point = active.pop(future)
+            try:
+                record = future.result()
+            except Exception as exc:  # noqa: BLE001 - solve_point returns failures: this is the executor's
+                # not the point's: nothing is recorded, so that a re-run computes the point
+                raise StudyError(f"the workers failed while computing {point.key} ({type(exc).__name__}: "
+                                 f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}); the finished "
+                                 "points are kept: re-run the same command to resume") from None
+            _finish(walk, point, record, out, bar, order)
+            submit(walk)
+
+
+# ------------------------------------------------------------------------ Dask
+class DaskExecutor:
+    """A ``concurrent.futures`` executor on a Dask cluster (context manager).
+
+    ``scheduler``: ``"tcp://HOST:PORT"`` of a running ``dask scheduler`` (its workers need
+    hzd-pin installed, and any ``--urdf``/ground file at the same path), or ``"local"``: a
+    ``LocalCluster`` of ``workers`` single-threaded processes on 127.0.0.1 (no dashboard).
+    """
+
+    def __init__(self, scheduler: str, workers: int = 1):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise StudyError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
+        self.cluster = None
+        if scheduler == "local":
+            for name in THREAD_LIMITS:
+                os.environ.setdefault(name, "1")
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                        dashboard_address=None)
+            self.client = Client(self.cluster)
+        elif scheduler.startswith(("tcp://", "tls://")):
+            try:
+                self.client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise StudyError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        else:
+            raise StudyError(f"--scheduler must be tcp://HOST:PORT or 'local', got {scheduler!r}")
+        self.executor = self.client.get_executor(pure=False)
+
+    def __enter__(self):
+        return self.executor
+
+    def __exit__(self, *exc):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        return False

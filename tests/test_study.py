@@ -1,0 +1,178 @@
+"""Parameter studies (hzd_pin.study, ``hzd-pin sweep``): chains, resume after a kill, the
+process pool and Dask giving the same table, gait files that pass ``hzd-pin check``."""
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hzd_pin.check import check_gait
+from hzd_pin.errors import HzdPinError
+from hzd_pin.ground import load_ground, scale_stiffness
+from hzd_pin.study import (DaskExecutor, StudyError, StudyParameters, parse_speeds, run_study, study_chains,
+                           study_points)
+
+# three rigid points near the bundled |Lambda| <= 0.9 gait, few iterations: the pipeline, not the optimum
+SPEEDS = "2.0,2.02,2.04"
+SWEEP = ["sweep", "--ground", "rigid", "--speeds", SPEEDS, "--max-floquet", "0.9", "--max-iterations", "5",
+         "--chain-length", "2", "--no-cold-fallback"]
+PARAMS = StudyParameters(grounds=("rigid",), speeds=(2.0, 2.02, 2.04), max_floquet=(0.9,), max_iterations=5,
+                         chain_length=2, cold_fallback=False)
+TIMING = {"wall_time_s", "point_wall_time_s"}
+
+
+def _cli(*argv, **kw):
+    return subprocess.Popen([sys.executable, "-m", "hzd_pin", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True, **kw)
+
+
+def _table(folder):
+    with open(Path(folder) / "table.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def killed_and_resumed(tmp_path_factory):
+    """Run the CLI sweep on 2 workers, SIGKILL it (and its workers) once the first point is on
+    disk, then re-run the same command to the end."""
+    out = tmp_path_factory.mktemp("sweep") / "study"
+    proc = _cli(*SWEEP, "--workers", "2", "--out", str(out))
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not list((out / "points").glob("*.json")):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    first = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in (out / "points").glob("*.json")}
+    assert first, "no point finished in 300 s"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = {p.name for p in (out / "points").glob("*.json")}
+    resumed = _cli(*SWEEP, "--workers", "2", "--out", str(out))
+    stdout, stderr = resumed.communicate(timeout=600)
+    return out, first, before, resumed.returncode, stdout, stderr
+
+
+def test_killed_sweep_resumes_without_recomputing(killed_and_resumed):
+    out, first, before, code, stdout, stderr = killed_and_resumed
+    assert code == 0, stderr
+    assert "3 of 3 points converged" in stdout
+    for name, (data, mtime) in first.items():  # finished before the kill: neither recomputed nor rewritten
+        path = out / "points" / name
+        assert path.read_bytes() == data and path.stat().st_mtime_ns == mtime
+    assert not list(out.rglob("*.tmp")), "a killed run left a temporary file"
+    rows = _table(out)
+    assert [r["key"] for r in rows] == ["rigid_L0.9_v2.000", "rigid_L0.9_v2.020", "rigid_L0.9_v2.040"]
+    assert all(r["status"] == "converged" for r in rows)
+    assert (out / "study.toml").is_file()
+
+
+def test_sweep_gaits_pass_check(killed_and_resumed):
+    out = killed_and_resumed[0]
+    for row in _table(out):
+        report = check_gait(out / row["gait_file"])
+        assert report["passed"], report["lines"]
+        assert float(row["max_abs_floquet"]) <= 0.9 + 1e-6
+        assert float(row["speed"]) == pytest.approx(report["speed"])
+        # the energy balance is in the table and closes
+        assert abs(float(row["energy_residual_J"])) < 1e-6
+        assert float(row["dissipated_J"]) == pytest.approx(
+            float(row["positive_actuator_J"]) + float(row["negative_actuator_J"]), rel=1e-5)
+
+
+def test_dask_gives_the_same_table_as_the_process_pool(killed_and_resumed, tmp_path):
+    with DaskExecutor("local", 2) as executor:
+        run_study(PARAMS, tmp_path / "dask", executor=executor, progress=False)
+    pool, dask = _table(killed_and_resumed[0]), _table(tmp_path / "dask")
+    assert len(pool) == len(dask) == 3
+    for a, b in zip(pool, dask):
+        assert {k: v for k, v in a.items() if k not in TIMING} == {k: v for k, v in b.items() if k not in TIMING}
+
+
+def test_rerun_of_a_finished_study_computes_nothing(killed_and_resumed):
+    out = killed_and_resumed[0]
+    t0 = time.perf_counter()
+    records = run_study(PARAMS, out, progress=False)
+    assert len(records) == 3 and time.perf_counter() - t0 < 10.0
+
+
+def test_another_study_in_the_same_folder_is_refused(killed_and_resumed):
+    with pytest.raises(StudyError, match="holds another study"):
+        run_study(StudyParameters(grounds=("rigid",), speeds=(2.5,)), killed_and_resumed[0], progress=False)
+
+
+# ----------------------------------------------------------------- structure
+def test_parse_speeds():
+    assert parse_speeds("1.8:3.3:0.1") == tuple(round(1.8 + 0.1 * k, 10) for k in range(16))
+    assert parse_speeds("2.0, 2.5") == (2.0, 2.5)
+    for bad in ("3:2:0.1", "1:2:0", "a:b:c", ""):
+        with pytest.raises(StudyError):
+            parse_speeds(bad)
+
+
+def test_chains_walk_outward_from_the_seed_and_cover_every_point_once():
+    params = StudyParameters(grounds=("rigid", "peat"), speeds=parse_speeds("1.8:3.3:0.1"), chain_length=8)
+    chains = study_chains(params)
+    assert len(chains) == 4
+    keys = [c.points[i].key for c in chains for i in c.order]
+    assert sorted(keys) == sorted(p.key for p in study_points(params))
+    first = chains[0]
+    speeds = [first.points[i].speed for i in first.order]
+    assert speeds[0] == 2.0  # the bundled seeds are at 2.0 m/s
+    assert speeds == [2.0, 2.1, 2.2, 2.3, 2.4, 2.5, 1.9, 1.8]
+    # every point warm-starts from its neighbour along the walk (1.9 from 2.0, 1.8 from 1.9)
+    assert [speeds[p] if p >= 0 else None for p in first.parent] == [None, 2.0, 2.1, 2.2, 2.3, 2.4, 2.0, 1.9]
+
+
+def test_chains_do_not_depend_on_the_workers():
+    """The table of a study must not depend on where it ran: chains come from the parameters."""
+    params = StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.8:2.4:0.1"), chain_length=3)
+    assert study_chains(params) == study_chains(params)
+    assert [len(c.points) for c in study_chains(params)] == [3, 3, 1]
+
+
+def test_stiffness_series_start_at_the_ground_as_given():
+    params = StudyParameters(grounds=("peat",), speeds=(2.0,), stiffness=(0.5, 1.0, 4.0, 16.0), continuation="stiffness")
+    (chain,) = study_chains(params)
+    assert [chain.points[i].stiffness for i in chain.order] == [1.0, 4.0, 16.0, 0.5]
+
+
+@pytest.mark.parametrize("kwargs", [dict(speeds=(0.1,)), dict(max_floquet=(0.0,)), dict(stiffness=(-1.0,)),
+                                    dict(continuation="mass"), dict(chain_length=0), dict(method="nelder-mead")])
+def test_bad_parameters_are_one_line_errors(kwargs):
+    with pytest.raises(HzdPinError):
+        StudyParameters(**kwargs)
+
+
+def test_scale_stiffness_scales_K_and_B_only():
+    peat = load_ground("peat")
+    stiff = scale_stiffness(peat, 8.0)
+    assert stiff.normal.K == 8.0 * peat.normal.K and stiff.normal.eta == peat.normal.eta
+    assert stiff.normal.nu == peat.normal.nu
+    assert stiff.tangential.K == 8.0 * peat.tangential.K and stiff.tangential.B == 8.0 * peat.tangential.B
+    assert stiff.tangential.delta_max == peat.tangential.delta_max
+    # the force at the same deformation scales by the factor (a homogeneous law)
+    fx, fz = peat.force(1e-3, 2e-3, 0.1, -0.2)
+    sx, sz = stiff.force(1e-3, 2e-3, 0.1, -0.2)
+    assert (sx, sz) == pytest.approx((8.0 * fx, 8.0 * fz), rel=1e-12)
+    assert scale_stiffness(peat, 1.0) == peat
+    with pytest.raises(HzdPinError):
+        scale_stiffness(load_ground("rigid"), 2.0)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--speeds", "2.0", "--out", "x"], "give --ground"),
+    (["--ground", "rigid", "--speeds", "3:2:1", "--out", "x"], "--speeds must be"),
+    (["--ground", "rigid", "--speeds", "2.0", "--max-floquet", "a", "--out", "x"], "--max-floquet must be"),
+    (["--ground", "rigid", "--speeds", "2.0", "--out", "/no/such/dir/x"], "does not exist"),
+    (["--ground", "rigid", "--speeds", "2.0", "--scheduler", "udp://x", "--out", "x"], "--scheduler must be"),
+])
+def test_sweep_cli_errors_are_one_line(argv, message, tmp_path):
+    proc = _cli("sweep", *argv, cwd=tmp_path)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and message in stderr and len(stderr.strip().splitlines()) == 1, stderr
