@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .energy import step_energy
 from .gait import check_urdf_matches, load_gait, resolve_urdf_path, verify_gait_physics
 from .gait_builder import cost_of_transport
 from .ground import ground_from_dict
@@ -22,11 +23,12 @@ from .floquet import FloquetResult
 from .stability import floquet_finite_difference, floquet_variational
 from .step import HybridRunner, StepOptions
 
-__all__ = ["check_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL"]
+__all__ = ["check_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
 
 PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
 CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
 COT_RTOL = 1e-3  # recomputed CoT vs the file's
+ENERGY_RTOL = 1e-6  # energy balance of the re-simulated step (hzd_pin.energy), relative to the positive work
 NORMALISATION_TOL = 1e-6  # m; xi stored vs implied by z_s+, z_f+, t_f of the re-solved orbit (a micrometre)
 
 
@@ -99,6 +101,14 @@ def check_gait(path) -> dict:
             + ("" if max_floquet is None else f"  (bound {max_floquet})"),
             "  multipliers           " + ", ".join(f"{z.real:+.4f}{z.imag:+.4f}j" for z in floquet.multipliers),
         ]
+        energy = step_energy(run, step)
+        report["energy"] = energy.to_dict()
+        loss = ("impact" if ground.kind == "rigid" else "ground damping")
+        lines.append(f"  energy per step       actuators +{energy.positive_actuator_J:.4f} / "
+                     f"{energy.negative_actuator_J:.4f} J, {loss} {energy.dissipated_J:.4f} J, "
+                     f"balance residual {energy.residual_J:.1e} J")
+        if abs(energy.residual_J) > ENERGY_RTOL * energy.positive_actuator_J:
+            failures.append(f"energy balance residual {energy.residual_J:.2e} J > {ENERGY_RTOL:g} of the positive work")
         if periodicity > PERIODICITY_TOL:
             failures.append(f"periodicity error {periodicity:.2e} > {PERIODICITY_TOL:g}")
         if abs(cot - gait.cost_of_transport) > COT_RTOL * max(abs(gait.cost_of_transport), 1e-12):

@@ -38,7 +38,7 @@ import os
 import sys
 import time
 import traceback
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +73,7 @@ def parse_speeds(text: str) -> tuple[float, ...]:
             start, stop, step = (float(v) for v in text.split(":"))
             if not step > 0 or stop < start:
                 raise ValueError
-            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            n = math.floor((stop - start) / step + 1e-9) + 1
             if n > MAX_POINTS:
                 raise StudyError(f"--speeds {text}: {n} speeds; at most {MAX_POINTS}")
             values = [round(start + k * step, 10) for k in range(n)]
@@ -435,8 +435,8 @@ def _save_result(out: Path, point: Point, record: dict) -> dict:
     """The gait file first, then the record (both atomic): a record means its gait is there."""
     from .gait import gait_from_dict, save_gait
 
-    record = dict(record, **{"ground": point.ground_name, "ground_kind": point.kind, "stiffness": point.stiffness,
-                             "max_floquet": point.max_floquet, "speed": point.speed})
+    record = {**record, "ground": point.ground_name, "ground_kind": point.kind, "stiffness": point.stiffness,
+              "max_floquet": point.max_floquet, "speed": point.speed}
     gait = record.pop("gait", None)
     if gait is not None:
         name = f"gaits/{point.key}.json"

@@ -2,7 +2,6 @@
 process pool and Dask giving the same table, gait files that pass ``hzd-pin check``."""
 
 import csv
-import json
 import math
 import os
 import signal
@@ -16,8 +15,7 @@ import pytest
 from hzd_pin.check import check_gait
 from hzd_pin.errors import HzdPinError
 from hzd_pin.ground import load_ground, scale_stiffness
-from hzd_pin.study import (DaskExecutor, StudyError, StudyParameters, parse_speeds, run_study, study_chains,
-                           study_points)
+from hzd_pin.study import DaskExecutor, StudyError, StudyParameters, parse_speeds, run_study, study_chains, study_points
 
 # three rigid points near the bundled |Lambda| <= 0.9 gait, few iterations: the pipeline, not the optimum
 SPEEDS = "2.0,2.02,2.04"
@@ -59,7 +57,7 @@ def killed_and_resumed(tmp_path_factory):
 
 
 def test_killed_sweep_resumes_without_recomputing(killed_and_resumed):
-    out, first, before, code, stdout, stderr = killed_and_resumed
+    out, first, _, code, stdout, stderr = killed_and_resumed
     assert code == 0, stderr
     assert "3 of 3 points converged" in stdout
     for name, (data, mtime) in first.items():  # finished before the kill: neither recomputed nor rewritten
@@ -176,3 +174,29 @@ def test_sweep_cli_errors_are_one_line(argv, message, tmp_path):
     proc = _cli("sweep", *argv, cwd=tmp_path)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 2 and message in stderr and len(stderr.strip().splitlines()) == 1, stderr
+
+
+def test_plot_of_a_study_folder_writes_the_study_figures(killed_and_resumed, tmp_path):
+    proc = _cli("plot", str(killed_and_resumed[0]), "--out", str(tmp_path))
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    for stem in ("study_cot", "study_floquet", "study_step", "study_energy"):
+        for ext in ("png", "pdf"):
+            assert (tmp_path / f"{stem}.{ext}").stat().st_size > 1000
+
+
+def test_stiffness_figure_from_records(tmp_path):
+    """The stiffness-continuation figure from synthetic records (a failed point included)."""
+    from hzd_pin.plots_study import study_figures
+
+    def record(kind, k, status="converged"):
+        return {"key": f"{kind}{k}", "ground": "peat" if kind == "compliant" else "rigid", "ground_kind": kind,
+                "stiffness": k, "max_floquet": 1.0, "speed": 2.0, "status": status, "reason": "x",
+                "cost_of_transport": 0.2 - 0.01 * math.log2(k), "step_frequency_hz": 5.0, "max_abs_floquet": 0.99,
+                "step_length_m": 0.4}
+
+    records = [record("compliant", k) for k in (1.0, 2.0, 4.0)] + [record("compliant", 8.0, "failed"),
+                                                                    record("rigid", 1.0)]
+    paths, notes = study_figures(records, tmp_path, 15.04)
+    assert [p.name for p in paths] == ["study_stiffness.png", "study_stiffness.pdf"]
+    assert any("compliant8.0 failed" in n for n in notes)
