@@ -73,7 +73,7 @@ def test_gauss_legendre_nodes_integrate_polynomials_exactly():
 
 
 def test_the_gait_files_energy_record(robot, tmp_path):
-    """build_gait writes the balance under 'energy' (bundled files predate it: rebuilt here)."""
+    """build_gait writes the balance under 'energy', equal to the bundled file's record."""
     from hzd_pin.gait_builder import build_gait
     from hzd_pin.stability import floquet_variational
 
@@ -83,3 +83,5 @@ def test_the_gait_files_energy_record(robot, tmp_path):
     assert set(energy) >= {"positive_actuator_J", "negative_actuator_J", "ground_damping_J", "impact_loss_J",
                            "residual_J", "dissipated_J"}
     assert abs(energy["residual_J"]) < 1e-6
+    for key, value in gait.extra["energy"].items():
+        assert energy[key] == pytest.approx(value, rel=1e-6, abs=1e-8), key
