@@ -342,14 +342,16 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list) -> dict:
             try:
                 problem, result = solve(robot, ground, point.speed, options,
                                         init=None if init is None else gait_from_dict(init, source=label))
+                if not result.success:
+                    worst = ", ".join(f"{n} ({v:.1e})" for n, v in result.worst_constraints[:2])
+                    reasons.append(f"{label}: infeasible (max violation {result.max_violation:.1e}: {worst})")
+                    continue
+                # the event-located step of the gait file can fail where the fixed-duration shooting
+                # segments did not (measured: the phase variable leaving its range): this start failed
+                gait = gait_from_solution(problem, result.x, result)[0]
             except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
                 reasons.append(f"{label}: {exc}")
                 continue
-            if not result.success:
-                worst = ", ".join(f"{n} ({v:.1e})" for n, v in result.worst_constraints[:2])
-                reasons.append(f"{label}: infeasible (max violation {result.max_violation:.1e}: {worst})")
-                continue
-            gait = gait_from_solution(problem, result.x, result)[0]
             gait = replace(gait, solver={**gait.solver, "study_start": label})
             record.update(status="converged", start=label, **_summary(gait, robot.mass), gait=gait_to_dict(gait))
             break

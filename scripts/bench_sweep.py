@@ -8,10 +8,10 @@ Cases (the pipeline of ``hzd-pin sweep``, from the bundled seeds, default solver
 * ``full``        the 16-speed sweep 1.8:3.3:0.1 m/s on both grounds (32 points, max |Lambda| <= 1),
                   2 workers (target <= 20 min on this 2-core machine).  Its folder is the study of
                   the README's figures (``DIR/full``).
-* ``efficiency``  a smaller sweep (both grounds, 2.1 and 2.2 m/s, chains of 1: four independent
-                  points seeded from the bundled 2.0 m/s gaits) on 1 and on 2 workers, each in a fresh
-                  folder: parallel efficiency ``T1 / (2 T2)`` (target >= 0.8).  The same points, the
-                  same chains: the two runs' tables are compared too.
+* ``efficiency``  a smaller sweep (rigid ground, 1.8, 1.9, 2.1, 2.2 m/s, chains of 1: four
+                  independent points seeded from the bundled 2.0 m/s gait) on 1 and on 2 workers, each
+                  in a fresh folder: parallel efficiency ``T1 / (2 T2)`` (target >= 0.8).  The same
+                  points, the same chains: the two runs' tables are compared too.
 
 * ``machine``     the ceiling this machine puts on any parallel efficiency: the same fixed work (one
                   Jacobian of the compliant problem, as in every optimizer iteration) in 1 process,
@@ -37,7 +37,7 @@ from hzd_pin.study import StudyParameters, parse_speeds, run_study
 TARGET_FULL_S = 20 * 60.0
 TARGET_EFFICIENCY = 0.8
 FULL = StudyParameters(grounds=("rigid", "peat"), speeds=parse_speeds("1.8:3.3:0.1"), max_floquet=(1.0,))
-SMALL = StudyParameters(grounds=("rigid", "peat"), speeds=(2.1, 2.2), max_floquet=(1.0,), chain_length=1)
+SMALL = StudyParameters(grounds=("rigid",), speeds=(1.8, 1.9, 2.1, 2.2), max_floquet=(1.0,), chain_length=1)
 TIMING = ("wall_time_s", "point_wall_time_s")
 
 
