@@ -796,6 +796,20 @@ def _convert(problem: GaitProblem, alpha_s, alpha_f, z_s, z_f, t_s, t_f, xi_s, x
     return problem.layout.pack(alpha_s, alpha_f, z_s, z_f, t_s, t_f)
 
 
+def _file_violation(problem: GaitProblem, run: HybridRunner, x, z_star) -> float:
+    """Max scaled constraint violation of the decision vector a gait file with the orbit through
+    ``z_star`` gives (controller of ``x``; ``z_f+``, ``t_s``, ``t_f`` of the event-located step,
+    as :func:`decision_vector_from_gait` reads them back); inf if the step fails."""
+    step = run.step(z_star)
+    if not step.success:
+        return np.inf
+    L = problem.layout
+    x_file = problem.layout.pack(x[L.alpha_ssp], x[L.alpha_flight], z_star, step.z_flight_plus, step.t_ssp,
+                                 step.t_flight)
+    out = problem.evaluate(x_file)
+    return _max_violation(out) if out["ok"] else np.inf
+
+
 def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | None = None):
     """The gait file of an optimized decision vector: event-located step, Floquet, samples."""
     from . import __version__
@@ -823,9 +837,13 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
         # re-solve only when the polished point is not periodic already: with a multiplier near 1
         # the fixed point is ill-determined along its eigenvector, and a root finder drifts along
         # it (measured: |Lambda| = 0.99997, z moved by ~1e-6 from a point periodic to 1e-12)
+        # ... and the re-solved orbit is kept only if the gait file it makes satisfies the
+        # constraints better (as hzd-pin check rebuilds x from the file): on the bound |Lambda| = 1
+        # the drift along the multiplier-1 direction broke g2 and hybrid invariance by up to 8e-4
+        # while the polished point held them to 1e-10 (measured on rigid 3.0 m/s)
         try:
             candidate, step, res = periodic_orbit(run, z_star)
-            if res < residual:
+            if res < residual and _file_violation(tight, run, x, candidate) < _file_violation(tight, run, x, z_star):
                 z_star = candidate
         except ValueError:
             pass  # not periodic to the file's tolerance: check will say so

@@ -173,3 +173,21 @@ def test_optimizing_from_a_bundled_gait_returns_it(robot, name):
     assert result.success, result.worst_constraints
     assert result.iterations <= 15
     assert result.cot == pytest.approx(gait.cost_of_transport, rel=2e-2)
+
+
+def test_gait_file_of_a_point_on_the_floquet_bound_passes_check(robot, tmp_path):
+    """Regression: an optimized rigid 3.0 m/s point on max|Lambda| = 1 (warm start from the sweep's
+    2.9 m/s gait; x saved in tests/data) -- the file's orbit re-solve drifted along the
+    multiplier-1 direction and broke g2/hybrid invariance by 2e-4; the builder keeps the
+    polished orbit when the re-solved one is worse."""
+    from hzd_pin.check import check_gait
+    from hzd_pin.gait import save_gait
+    from hzd_pin.ground import load_ground
+    from hzd_pin.optimization import OptimizationResult, gait_from_solution
+
+    x = np.load(BUNDLED.parent / "tests" / "data" / "rigid_3.0_on_floquet_bound_x.npy")
+    problem = GaitProblem(robot, load_ground("rigid"), 3.0, OptimizationOptions(max_floquet=1.0))
+    gait, _, floquet = gait_from_solution(problem, x, OptimizationResult(True, "", x, 0.0, 0.0, 0, 0, 0.0, []))
+    assert floquet.max_abs > 0.9999  # on the bound
+    report = check_gait(save_gait(gait, tmp_path / "g.json"))
+    assert report["passed"], report["lines"][-1]
