@@ -500,8 +500,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     """Run (or resume) a study into the folder ``out``; returns the point records.
 
     ``executor``: any ``concurrent.futures.Executor`` (e.g. ``dask.distributed.Client(...).
-    get_executor()``); default a local process pool of ``workers`` processes (``workers`` 1:
-    in this process).  Every finished point is on disk before the next is submitted; the
+    get_executor()``); default a local process pool of ``workers`` single-threaded processes.  Every finished point is on disk before the next is submitted; the
     table is rewritten after each.  Ctrl-C stops the run keeping the finished points.
     """
     from tqdm import tqdm
@@ -523,7 +522,10 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     finished = sum(1 for k in order if k in done and not (retry_failed and done[k].get("status") != "converged"))
     bar = tqdm(total=len(points), initial=finished, desc="hzd-pin sweep", unit="point", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)
-    own = executor is None and workers > 1
+    # always worker processes, also for 1 worker: in this process BLAS may run multi-threaded, which
+    # changes the rounding and so the optimizer's path (measured: 1e-3 differences in the CoT
+    # between an in-process run and a 1-thread worker)
+    own = executor is None
     if own:
         import multiprocessing
 
@@ -531,10 +533,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
             os.environ.setdefault(name, "1")
         executor = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
     try:
-        if executor is None:
-            _run_serial(walks, params_dict, out, bar, retry_failed, order)
-        else:
-            _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor)
+        _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor)
     finally:
         bar.close()
         if own:
@@ -553,13 +552,6 @@ def _finish(walk: _ChainWalk, point: Point, record: dict, out: Path, bar, order)
     _write_table(out, list(walk.done.values()), order)
     bar.set_postfix_str(f"{point.key}: {record['status']}", refresh=False)
     bar.update(1)
-
-
-def _run_serial(walks, params_dict, out, bar, retry_failed, order) -> None:
-    for walk in walks:
-        while (task := walk.next_task(retry_failed)) is not None:
-            point, starts = task
-            _finish(walk, point, solve_point(params_dict, asdict(point), starts), out, bar, order)
 
 
 def _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor) -> None:
