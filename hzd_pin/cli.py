@@ -132,8 +132,11 @@ def _cmd_optimize(args) -> int:
         raise HzdPinError(f"--min-flight-time must be in [0, 0.5] s, got {args.min_flight_time}")
     if not 0.0 <= args.swing_clearance <= 0.2:
         raise HzdPinError(f"--swing-clearance must be in [0, 0.2] m, got {args.swing_clearance}")
+    if not 1 <= args.jobs <= 64:
+        raise HzdPinError(f"--jobs must be in [1, 64], got {args.jobs}")
     options = OptimizationOptions(method=args.method, max_iterations=args.max_iterations, max_floquet=max_floquet,
-                                  swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time)
+                                  swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time,
+                                  jacobian_workers=args.jobs)
     ground = _ground_for(args)
     print(f"hzd-pin optimize: {ground.kind} ground, {args.speed} m/s, {args.method}"
           f"{'' if max_floquet is None else f', max |Lambda| <= {max_floquet}'}", file=sys.stderr)
@@ -164,6 +167,9 @@ def _cmd_check(args) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+DEFAULT_JOBS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line usage errors."""
 
@@ -217,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scipy optimizer (default SLSQP; see the README for the measured comparison)")
     opt.add_argument("--max-iterations", type=int, default=OptimizationOptions.max_iterations,
                      help="per optimizer stage (default %(default)s)")
+    opt.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="N",
+                     help="processes sharing each finite-difference Jacobian (default %(default)s: this machine's "
+                          "cores, at most 4; same result for any N)")
     opt.add_argument("--keep-best", action="store_true", help="on failure, write the best point, marked infeasible")
     opt.add_argument("-o", "--output", required=True, help="gait file to write (only on success)")
     opt.set_defaults(func=_cmd_optimize)

@@ -40,6 +40,7 @@ only the flight segment (``x(z_f+)`` enters both phase normalisations, so it re-
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from dataclasses import dataclass, field
 
@@ -145,6 +146,9 @@ class OptimizationOptions:
     min_flight_time: float = 0.0
     step: StepOptions = field(default_factory=lambda: StepOptions(rtol=1e-9, atol=1e-11))
     verbose: int = 0
+    # processes that share the finite-difference columns of one Jacobian (this one + forked copies;
+    # POSIX only, else 1).  1 in studies, whose workers are already one optimization per core
+    jacobian_workers: int = 1
 
 
 @dataclass(frozen=True)
@@ -486,17 +490,48 @@ class GaitProblem:
 
     # ----------------------------------------------------------- derivatives
     def jacobians(self, x):
-        """Forward-difference gradient of the CoT and Jacobians of eq/ineq, by blocks."""
+        """Forward-difference gradient of the CoT and Jacobians of eq/ineq, by blocks.
+
+        With ``options.jacobian_workers`` > 1 the columns are shared between this process and
+        forked copies of it (:func:`_columns_in_fork`); every column is computed exactly as in
+        the serial loop, so the result is the same to the last bit."""
         x = np.asarray(x, dtype=float)
         base = self.evaluate(x)
+        n = self.layout.size
+        workers = min(self.options.jacobian_workers, n) if base["ok"] and _CAN_FORK else 1
+        if workers <= 1:
+            columns = self._columns(x, base, range(n))
+        else:
+            # the SSP columns re-integrate the stiff phase (~10x the cost of a flight column):
+            # deal each block out in turn so that every process gets its share of both
+            ssp, flight, both = self.blocks()
+            order = np.concatenate([ssp, flight, both])
+            shares = [order[k::workers] for k in range(workers)]
+            global _FORK_TASK
+            _FORK_TASK = (self, x, base)  # inherited by the forked children
+            try:
+                with multiprocessing.get_context("fork").Pool(workers - 1) as pool:
+                    pending = pool.map_async(_columns_in_fork, shares[1:])
+                    columns = self._columns(x, base, shares[0])
+                    for part in pending.get():
+                        columns.update(part)
+            finally:
+                _FORK_TASK = None
+            self.evaluations += n - len(shares[0])
+        g = np.array([columns[i][0] for i in range(n)])
+        Je = np.column_stack([columns[i][1] for i in range(n)])
+        Ji = np.column_stack([columns[i][2] for i in range(n)])
+        return g, Je, Ji
+
+    def _columns(self, x, base, indices) -> dict:
+        """``{i: (dCoT/dx_i, deq/dx_i, dineq/dx_i)}`` by forward differences; a variable of one
+        shooting block re-integrates only that block's segment."""
         L = self.layout
-        n = L.size
-        n_eq, n_in = len(base["eq"]), len(base["ineq"])
-        g = np.zeros(n)
-        Je, Ji = np.zeros((n_eq, n)), np.zeros((n_in, n))
-        ssp_vars, flight_vars, both = self.blocks()
+        ssp_vars, flight_vars, _ = self.blocks()
         seg_s0, seg_f0 = base["segments"] if base["segments"] else (None, None)
-        for i in range(n):
+        out_columns = {}
+        for i in indices:
+            i = int(i)
             h = FD_RELATIVE_STEP * max(abs(x[i]), self.x_scale[i])
             xp = x.copy()
             xp[i] += h
@@ -510,10 +545,19 @@ class GaitProblem:
                 out = self.evaluate(xp, segments=lambda run, xp=xp: (
                     self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp]),
                     self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight])))
-            g[i] = (out["cot"] - base["cot"]) / h
-            Je[:, i] = (out["eq"] - base["eq"]) / h
-            Ji[:, i] = (out["ineq"] - base["ineq"]) / h
-        return g, Je, Ji
+            out_columns[i] = ((out["cot"] - base["cot"]) / h, (out["eq"] - base["eq"]) / h,
+                              (out["ineq"] - base["ineq"]) / h)
+        return out_columns
+
+
+_CAN_FORK = "fork" in multiprocessing.get_all_start_methods()
+_FORK_TASK = None  # (problem, x, base evaluation) of the Jacobian in progress, for the forked children
+
+
+def _columns_in_fork(indices) -> dict:
+    """A forked child's share of :meth:`GaitProblem.jacobians` (the problem is inherited, not pickled)."""
+    problem, x, base = _FORK_TASK
+    return problem._columns(x, base, indices)
 
 
 @dataclass

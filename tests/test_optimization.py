@@ -46,6 +46,17 @@ def test_block_jacobian_equals_full_finite_differences(problem):
         assert g[i] == pytest.approx((full["cot"] - base["cot"]) / h, rel=1e-6, abs=1e-9)
 
 
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
+def test_jacobian_shared_between_processes_is_identical(robot):
+    """jacobian_workers > 1 (forked copies compute shares of the columns) changes nothing."""
+    serial = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
+    shared = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0, jacobian_workers=3))
+    x0 = initial_decision_vector(serial)
+    for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
+        assert np.array_equal(a, b)
+    assert shared.evaluations == serial.evaluations
+
+
 def test_jacobians_match_central_differences(problem):
     """Forward-difference derivatives vs central differences (truncation O(h) vs O(h^2))."""
     prob, x0 = problem
