@@ -103,7 +103,12 @@ def _cmd_sweep(args) -> int:
         records = run_study(params, out, workers=workers, progress=not args.quiet, retry_failed=args.retry_failed)
     converged = [r for r in records if r.get("status") == "converged"]
     failed = [r for r in records if r.get("status") != "converged"]
-    print(f"hzd-pin sweep: {len(converged)} of {len(records)} points converged; table {out / 'table.csv'}")
+    unchecked = [r for r in converged if not r.get("check_passed")]
+    print(f"hzd-pin sweep: {len(converged)} of {len(records)} points converged "
+          f"({len(converged) - len(unchecked)} pass hzd-pin check); table {out / 'table.csv'}")
     for r in failed:
         print(f"  failed {r['key']}: {r.get('reason', '')[:300]}", file=sys.stderr)
-    return 0 if not failed else 1
+    for r in unchecked:
+        print(f"  {r['key']}: converged, but its gait file fails hzd-pin check: {r.get('check_failures', '')[:300]}",
+              file=sys.stderr)
+    return 0 if not (failed or unchecked) else 1

@@ -51,7 +51,8 @@ __all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "stu
 
 STUDY_FILE = "study.toml"
 TABLE_COLUMNS = (
-    "key", "ground", "ground_kind", "stiffness", "max_floquet", "speed", "status", "reason", "start",
+    "key", "ground", "ground_kind", "stiffness", "max_floquet", "speed", "status", "check_passed", "check_failures",
+    "reason", "start",
     "cost_of_transport", "step_length_m", "step_frequency_hz", "t_ssp_s", "t_flight_s", "max_abs_floquet",
     "peak_normal_force_bw", "positive_actuator_J", "negative_actuator_J", "ground_damping_J", "impact_loss_J",
     "dissipated_J", "energy_residual_J", "iterations", "evaluations", "wall_time_s", "gait_file",
@@ -353,13 +354,53 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list) -> dict:
                 reasons.append(f"{label}: {exc}")
                 continue
             gait = replace(gait, solver={**gait.solver, "study_start": label})
-            record.update(status="converged", start=label, **_summary(gait, robot.mass), gait=gait_to_dict(gait))
+            record.update(status="converged", start=label, **_summary(gait, robot.mass), gait=gait_to_dict(gait),
+                          **check_gait_object(gait))
             break
     except Exception as exc:  # noqa: BLE001 - a point's failure is data, not a crash of the study
         reasons.append(f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})")
     record["reason"] = "; ".join(reasons)[:2000]
     record["point_wall_time_s"] = time.perf_counter() - t0
     return record
+
+
+def check_gait_object(gait) -> dict:
+    """``hzd-pin check`` of a gait (written to a temporary file): ``{"check_passed": bool,
+    "check_failures": "..."}`` for the point record (the optimizer converging is not the file
+    passing: a point on its Floquet bound can fail the re-simulation)."""
+    import tempfile
+
+    from .check import check_gait
+    from .gait import save_gait
+
+    with tempfile.TemporaryDirectory(prefix="hzd-pin-check-") as tmp:
+        path = Path(tmp) / "gait.json"
+        save_gait(gait, path)
+        try:
+            report = check_gait(path)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
+            return {"check_passed": False, "check_failures": f"check could not run: {exc}"}
+    return {"check_passed": bool(report["passed"]), "check_failures": "; ".join(report["failures"])[:2000]}
+
+
+def _check_finished(out: Path, records: dict, progress: bool) -> None:
+    """Run ``hzd-pin check`` on converged points recorded without it (studies from before the
+    ``check_passed`` column); the records gain the two fields, nothing is recomputed."""
+    from tqdm import tqdm
+
+    from .gait import load_gait
+
+    missing = [r for r in records.values() if r.get("status") == "converged" and "check_passed" not in r]
+    for record in tqdm(missing, desc="hzd-pin sweep: checking finished gaits", unit="gait", disable=not progress,
+                       file=sys.stderr, dynamic_ncols=True):
+        try:
+            result = check_gait_object(load_gait(out / record["gait_file"]))
+        except (OSError, KeyError, HzdPinError) as exc:
+            result = {"check_passed": False, "check_failures": f"gait file unreadable: {exc}"}
+        record.update(result)
+        with atomic_open(out / "points" / f"{record['key']}.json") as fh:
+            json.dump(record, fh, indent=1, sort_keys=True)
+            fh.write("\n")
 
 
 # ---------------------------------------------------------------- the client
@@ -516,6 +557,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     (out / "gaits").mkdir(exist_ok=True)
     _study_file_check(params, out)
     done = {r["key"]: r for r in load_table(out)}
+    _check_finished(out, done, progress)
     order = [p.key for p in points]
     walks = [_ChainWalk(c, _nearest_seed(seeds, c.points[c.order[0]]), done, out) for c in chains]
     params_dict = asdict(params)

@@ -24,5 +24,6 @@ def run_and_plot(params, out, figures, workers: int, prefix: str) -> int:
     for note in notes:
         print(f"note: {note}")
     converged = sum(r.get("status") == "converged" for r in records)
-    print(f"{converged} of {len(records)} points converged; table {out / 'table.csv'}")
+    checked = sum(bool(r.get("check_passed")) for r in records)
+    print(f"{converged} of {len(records)} points converged ({checked} pass hzd-pin check); table {out / 'table.csv'}")
     return 0 if converged == len(records) else 1

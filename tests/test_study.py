@@ -2,8 +2,10 @@
 process pool and Dask giving the same table, gait files that pass ``hzd-pin check``."""
 
 import csv
+import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -75,6 +77,7 @@ def test_sweep_gaits_pass_check(killed_and_resumed):
     for row in _table(out):
         report = check_gait(out / row["gait_file"])
         assert report["passed"], report["lines"]
+        assert row["check_passed"] == "True" and row["check_failures"] == ""  # the worker's own check
         assert float(row["max_abs_floquet"]) <= 0.9 + 1e-6
         assert float(row["speed"]) == pytest.approx(report["speed"])
         # the energy balance is in the table and closes
@@ -97,6 +100,24 @@ def test_rerun_of_a_finished_study_computes_nothing(killed_and_resumed):
     t0 = time.perf_counter()
     records = run_study(PARAMS, out, progress=False)
     assert len(records) == 3 and time.perf_counter() - t0 < 10.0
+
+
+def test_resume_checks_points_recorded_without_a_check(killed_and_resumed, tmp_path):
+    """A study from before the check_passed column: the re-run checks its gaits, recomputes nothing."""
+    out = tmp_path / "old"
+    shutil.copytree(killed_and_resumed[0], out)
+    record_path = out / "points" / "rigid_L0.9_v2.020.json"
+    record = json.loads(record_path.read_text())
+    for key in ("check_passed", "check_failures"):
+        record.pop(key)
+    record_path.write_text(json.dumps(record))
+    gait_bytes = (out / record["gait_file"]).read_bytes()
+    t0 = time.perf_counter()
+    run_study(PARAMS, out, progress=False)
+    assert time.perf_counter() - t0 < 60.0  # a check, not an optimization
+    assert json.loads(record_path.read_text())["check_passed"] is True
+    assert (out / record["gait_file"]).read_bytes() == gait_bytes
+    assert {r["key"]: r["check_passed"] for r in _table(out)}["rigid_L0.9_v2.020"] == "True"
 
 
 def test_another_study_in_the_same_folder_is_refused(killed_and_resumed):
