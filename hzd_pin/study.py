@@ -317,12 +317,14 @@ def _summary(gait, mass: float) -> dict:
     }
 
 
-def solve_point(params_dict: dict, point_dict: dict, starts: list) -> dict:
+def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_workers: int = 1) -> dict:
     """Optimize one point; the worker's task (plain dicts in and out, so any executor ships it).
 
     ``starts`` are the warm starts to try in order, each ``(label, gait dict)``; then, with
-    ``cold_fallback``, a cold start.  Returns the point record with the gait (as a dict)
-    under ``"gait"`` when converged; a failure is a record with its reason, never an exception.
+    ``cold_fallback``, a cold start.  ``jacobian_workers``: processes sharing each Jacobian
+    (OptimizationOptions; the result does not depend on it).  Returns the point record with the
+    gait (as a dict) under ``"gait"`` when converged; a failure is a record with its reason,
+    never an exception.
     """
     from .gait import gait_from_dict, gait_to_dict
     from .optimization import gait_from_solution, solve
@@ -337,7 +339,7 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list) -> dict:
     try:
         robot = FiveLinkRobot(params.urdf or None)
         ground = _ground_of(point.ground, point.stiffness)
-        options = _options(params, point)
+        options = replace(_options(params, point), jacobian_workers=max(1, int(jacobian_workers)))
         attempts = list(starts) + ([("cold", None)] if params.cold_fallback else [])
         for label, init in attempts:
             try:
@@ -361,6 +363,7 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list) -> dict:
         reasons.append(f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})")
     record["reason"] = "; ".join(reasons)[:2000]
     record["point_wall_time_s"] = time.perf_counter() - t0
+    record["jacobian_workers"] = int(jacobian_workers)
     return record
 
 
@@ -506,6 +509,14 @@ class _ChainWalk:
             return None
         return json.loads((self.out / record["gait_file"]).read_text(encoding="utf-8"))
 
+    def has_work(self, retry_failed: bool) -> bool:
+        """A point of this chain is in flight or still to compute."""
+        for position in range(self.position, len(self.chain.order)):
+            record = self.done.get(self.chain.points[self.chain.order[position]].key)
+            if record is None or (retry_failed and record.get("status") != "converged"):
+                return True
+        return False
+
     def next_task(self, retry_failed: bool):
         """``(point, starts)`` of the next point to compute, or None when the chain is done."""
         c = self.chain
@@ -575,7 +586,10 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
             os.environ.setdefault(name, "1")
         executor = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
     try:
-        _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor)
+        # the local pool's cores that finished chains leave idle go to the Jacobians of the
+        # others (a remote executor's cores are unknown: 1)
+        cores = min(workers, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+        _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, cores if own else 1)
     finally:
         bar.close()
         if own:
@@ -596,14 +610,16 @@ def _finish(walk: _ChainWalk, point: Point, record: dict, out: Path, bar, order)
     bar.update(1)
 
 
-def _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor) -> None:
+def _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, cores: int = 1) -> None:
     active = {}
 
     def submit(walk):
         task = walk.next_task(retry_failed)
         if task is not None:
             point, starts = task
-            active[executor.submit(solve_point, params_dict, asdict(point), starts)] = (walk, point)
+            live = sum(w.has_work(retry_failed) for w in walks)  # chains that still need a worker
+            jobs = max(1, cores // max(1, live))
+            active[executor.submit(solve_point, params_dict, asdict(point), starts, jobs)] = (walk, point)
 
     for walk in walks:
         submit(walk)
