@@ -10,6 +10,8 @@ check of the sampled trajectory (:func:`hzd_pin.gait.verify_gait_physics`).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .energy import step_energy
@@ -23,7 +25,7 @@ from .floquet import FloquetResult
 from .stability import floquet_finite_difference, floquet_variational
 from .step import HybridRunner, StepOptions
 
-__all__ = ["check_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
+__all__ = ["check_gait", "polish_gait", "problem_of_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
 
 PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
 CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
@@ -36,19 +38,25 @@ def _group(name: str) -> str:
     return name.split(" (")[0].split(" [")[0]
 
 
-def check_gait(path) -> dict:
-    """The report of ``hzd-pin check`` as a dict (``passed``, ``lines`` for humans, numbers)."""
-    gait = load_gait(path)
+def problem_of_gait(gait, step: StepOptions | None = None) -> GaitProblem:
+    """The problem of eq. (24) a gait file was optimized for (robot, ground, speed, bounds from
+    the file; ``step`` the integrator settings, default the optimizer's)."""
     robot = FiveLinkRobot(resolve_urdf_path(gait))
     check_urdf_matches(gait, robot)
     ground = ground_from_dict(gait.ground, name=gait.ground.get("kind", "ground"))
-    max_floquet = gait.solver.get("max_floquet")
+    options = OptimizationOptions(max_floquet=gait.solver.get("max_floquet"),
+                                  swing_clearance=gait.solver.get("swing_clearance_m", 0.0),
+                                  min_flight_time=gait.solver.get("min_flight_time_s", 0.0))
+    return GaitProblem(robot, ground, gait.speed, options if step is None else replace(options, step=step))
+
+
+def check_gait(path) -> dict:
+    """The report of ``hzd-pin check`` as a dict (``passed``, ``lines`` for humans, numbers)."""
+    gait = load_gait(path)
     # re-simulated at the tolerance the file was written with (the optimizer's rtol 1e-9 leaves
     # ~1e-6 of integration error in the scaled residuals, a tenth of CONSTRAINT_TOL)
-    problem = GaitProblem(robot, ground, gait.speed,
-                          OptimizationOptions(max_floquet=max_floquet,
-                                              swing_clearance=gait.solver.get("swing_clearance_m", 0.0),
-                                              step=StepOptions(rtol=GAIT_FILE_RTOL, atol=GAIT_FILE_RTOL)))
+    problem = problem_of_gait(gait, StepOptions(rtol=GAIT_FILE_RTOL, atol=GAIT_FILE_RTOL))
+    robot, ground, max_floquet = problem.robot, problem.ground, problem.options.max_floquet
     x = decision_vector_from_gait(problem, gait)
     out = problem.evaluate(x)
     names_eq, names_in = _constraint_names(problem)
@@ -129,3 +137,23 @@ def check_gait(path) -> dict:
     lines.append("PASSED" if not failures else f"FAILED ({len(failures)}): " + "; ".join(failures))
     report["lines"] = lines
     return report
+
+
+def polish_gait(gait):
+    """A gait file made again from its own optimized point: the decision vector read back from
+    the file is polished at the file's tolerance (projected Newton on the constraints, the
+    Floquet bound kept) and the orbit rebuilt as :func:`~hzd_pin.optimization.gait_from_solution`
+    does now -- for files whose orbit re-solve drifted off the optimized point (files from before
+    the guard of ``_file_violation``: on the bound |Lambda| = 1 they fail check by ~1e-4).  The
+    solver record is kept, with ``polished_by`` added."""
+    from . import __version__
+    from .optimization import OptimizationResult, gait_from_solution
+
+    problem = problem_of_gait(gait)
+    x = decision_vector_from_gait(problem, gait)
+    record = gait.solver
+    result = OptimizationResult(True, "polished", x, float("nan"), float(record.get("constraint_violation", np.nan)),
+                                int(record.get("iterations", 0)), int(record.get("evaluations", 0)),
+                                float(record.get("wall_time_s", 0.0)), [])
+    polished = gait_from_solution(problem, x, result)[0]
+    return replace(polished, solver={**record, "polished_by": f"hzd-pin polish {__version__}"})

@@ -166,6 +166,30 @@ def _cmd_check(args) -> int:
     return 0 if report["passed"] else 1
 
 
+def _cmd_polish(args) -> int:
+    import tempfile
+
+    from .check import check_gait, polish_gait
+    from .gait import load_gait, save_gait
+
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
+    gait = polish_gait(load_gait(args.gait))
+    with tempfile.TemporaryDirectory(prefix="hzd-pin-polish-", dir=out.parent) as tmp:
+        candidate = Path(tmp) / out.name
+        save_gait(gait, candidate)
+        report = check_gait(candidate)
+        if not report["passed"]:
+            print(f"hzd-pin: error: the polished gait still fails check: {'; '.join(report['failures'])}",
+                  file=sys.stderr)
+            return 1
+        candidate.replace(out)
+    print(f"wrote {out}: passes hzd-pin check (CoT {gait.cost_of_transport:.5f}, "
+          f"max |Lambda| {gait.floquet['max_abs']:.5f})")
+    return 0
+
+
 # ---------------------------------------------------------------------- parser
 DEFAULT_JOBS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
@@ -229,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--keep-best", action="store_true", help="on failure, write the best point, marked infeasible")
     opt.add_argument("-o", "--output", required=True, help="gait file to write (only on success)")
     opt.set_defaults(func=_cmd_optimize)
+
+    pol = sub.add_parser("polish", help="make a gait file again from its own optimized point (for files that fail "
+                                         "check by a re-solve drift); writes only a file that passes check")
+    pol.add_argument("gait", help="gait file (hzd-pin.gait version 1)")
+    pol.add_argument("-o", "--output", required=True, help="gait file to write (may be the input)")
+    pol.set_defaults(func=_cmd_polish)
 
     chk = sub.add_parser("check", help="re-simulate a gait file and report periodicity, margins, CoT, multipliers")
     chk.add_argument("gait", help="gait file (hzd-pin.gait version 1)")

@@ -47,7 +47,7 @@ from .atomic import atomic_open, atomic_path
 from .errors import HzdPinError
 
 __all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "study_points", "study_chains",
-           "load_table", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE", "bundled_seeds", "DaskExecutor", "StudyError"]
+           "load_table", "polish_failed_checks", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE", "bundled_seeds", "DaskExecutor", "StudyError"]
 
 STUDY_FILE = "study.toml"
 TABLE_COLUMNS = (
@@ -401,9 +401,58 @@ def _check_finished(out: Path, records: dict, progress: bool) -> None:
         except (OSError, KeyError, HzdPinError) as exc:
             result = {"check_passed": False, "check_failures": f"gait file unreadable: {exc}"}
         record.update(result)
-        with atomic_open(out / "points" / f"{record['key']}.json") as fh:
-            json.dump(record, fh, indent=1, sort_keys=True)
-            fh.write("\n")
+        _write_record(out, record)
+
+
+def _write_record(out: Path, record: dict) -> None:
+    with atomic_open(out / "points" / f"{record['key']}.json") as fh:
+        json.dump(record, fh, indent=1, sort_keys=True)
+        fh.write("\n")
+
+
+def polish_failed_checks(out, progress: bool = True) -> list[dict]:
+    """Make the gait files of converged points that fail ``hzd-pin check`` again from their own
+    optimized point (:func:`hzd_pin.check.polish_gait`); a polished file replaces the old one
+    only if it passes.  The records get the new figures and ``polished: true``; nothing is
+    re-optimized.  Returns ``[{"key", "before", "after", "cot_before", "cot_after"}]``."""
+    from tqdm import tqdm
+
+    from .check import polish_gait
+    from .gait import load_gait, save_gait
+
+    out = Path(out)
+    records = {r["key"]: r for r in load_table(out)}
+    _check_finished(out, records, progress)
+    failing = [r for r in records.values() if r.get("status") == "converged" and not r.get("check_passed")]
+    changes = []
+    for record in tqdm(failing, desc="hzd-pin: polishing gaits that fail check", unit="gait", disable=not progress,
+                       file=sys.stderr, dynamic_ncols=True):
+        path = out / record["gait_file"]
+        try:
+            old = load_gait(path)
+            gait = polish_gait(old)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
+            changes.append({"key": record["key"], "before": record.get("check_failures"), "after": f"polish: {exc}",
+                            "cot_before": record.get("cost_of_transport"), "cot_after": None})
+            continue
+        check = check_gait_object(gait)
+        changes.append({"key": record["key"], "before": record.get("check_failures"),
+                        "after": check["check_failures"] if not check["check_passed"] else "passes",
+                        "cot_before": old.cost_of_transport, "cot_after": gait.cost_of_transport})
+        if check["check_passed"]:
+            save_gait(gait, path)
+            record.update(_summary(gait, _mass_of(gait)), polished=True, **check)
+            _write_record(out, record)
+    _write_table(out, list(records.values()), list(records))  # load_table's order
+    return changes
+
+
+def _mass_of(gait) -> float:
+    """The robot mass of a gait file (the sum of its links' masses)."""
+    from .gait import resolve_urdf_path
+    from .robot import FiveLinkRobot
+
+    return FiveLinkRobot(resolve_urdf_path(gait)).mass
 
 
 # ---------------------------------------------------------------- the client

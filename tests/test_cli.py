@@ -104,6 +104,8 @@ def test_ground_fit_writes_readable_files(tmp_path):
          "--ground compliant but rigid is a rigid ground"),
         (["optimize", "--ground", "soft", "--speed", "2", "-o", "g.json"], "invalid choice: 'soft'"),
         (["check", "missing.json"], "missing.json"),
+        (["polish", "missing.json", "-o", "g.json"], "missing.json"),
+        (["optimize", "--ground", "rigid", "--speed", "2", "--jobs", "0", "-o", "g.json"], "--jobs must be in [1, 64]"),
     ],
 )
 def test_optimize_and_check_refuse_bad_input(argv, message, tmp_path):

@@ -202,3 +202,27 @@ def test_gait_file_of_a_point_on_the_floquet_bound_passes_check(robot, tmp_path)
     assert floquet.max_abs > 0.9999  # on the bound
     report = check_gait(save_gait(gait, tmp_path / "g.json"))
     assert report["passed"], report["lines"][-1]
+
+
+def test_polish_repairs_a_gait_file_whose_orbit_drifted(robot, tmp_path, monkeypatch):
+    """The file of the same point built as before the re-solve guard (the drifted orbit kept)
+    fails check; hzd-pin polish makes it again from its own point and it passes, CoT unchanged."""
+    import hzd_pin.optimization as optimization
+    from hzd_pin.check import check_gait, polish_gait
+    from hzd_pin.gait import load_gait, save_gait
+    from hzd_pin.ground import load_ground
+    from hzd_pin.optimization import OptimizationResult, gait_from_solution
+
+    x = np.load(BUNDLED.parent / "tests" / "data" / "rigid_3.0_on_floquet_bound_x.npy")
+    problem = GaitProblem(robot, load_ground("rigid"), 3.0, OptimizationOptions(max_floquet=1.0))
+    calls = iter([0.0, 1.0])  # (candidate, polished point): the guard then prefers the re-solved orbit
+    monkeypatch.setattr(optimization, "_file_violation", lambda *args: next(calls))
+    drifted = gait_from_solution(problem, x, OptimizationResult(True, "", x, 0.0, 0.0, 7, 0, 0.0, []))[0]
+    monkeypatch.undo()
+    before = check_gait(save_gait(drifted, tmp_path / "drifted.json"))
+    assert not before["passed"]
+    polished = polish_gait(load_gait(tmp_path / "drifted.json"))
+    after = check_gait(save_gait(polished, tmp_path / "polished.json"))
+    assert after["passed"], after["lines"][-1]
+    assert polished.cost_of_transport == pytest.approx(drifted.cost_of_transport, rel=1e-4)
+    assert polished.solver["iterations"] == 7 and polished.solver["polished_by"].startswith("hzd-pin polish")
