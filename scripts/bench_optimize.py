@@ -11,6 +11,11 @@ Cases, each at 2.0 m/s with max |Lambda| <= 1.0, exactly the pipeline of ``hzd-p
 * ``compliant_warm``  peat warm-started from the neighbouring 2.1 m/s compliant gait (target <= 20 s).
   The 2.1 m/s gait is made first (untimed) by a warm start from ``gaits/compliant_2.0.json``.
 
+``--jobs N`` runs every optimization with N processes sharing each Jacobian (``hzd-pin optimize
+--jobs``; default 1).  ``--jacobian`` first prints the per-Jacobian table: one finite-difference
+Jacobian at the bundled 2.0 m/s gait of each ground (with the Floquet row), 1 process vs N,
+median of the repeats, and the speed-up measured in the same run.
+
 Prints one row per case: median / min / max wall time over the repeats, whether every repeat
 converged, CoT, max |Lambda| and iterations of the last repeat, and the target.  Wall times are
 medians because these machines are noisy; the ratio to the target is measured in the same run.
@@ -36,9 +41,10 @@ BOUND = 1.0  # max |Lambda|
 TARGETS = {"rigid_cold": 30.0, "compliant_cold": 120.0, "compliant_warm": 20.0}  # s, the issue's targets
 
 
-def _neighbour(robot) -> object:
+def _neighbour(robot, jobs: int = 1) -> object:
     """The 2.1 m/s compliant gait (warm start from the bundled 2.0 m/s one), untimed."""
-    problem, result = solve(robot, load_ground("peat"), NEIGHBOUR_SPEED, OptimizationOptions(max_floquet=BOUND),
+    problem, result = solve(robot, load_ground("peat"), NEIGHBOUR_SPEED,
+                            OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs),
                             init=load_gait(GAITS / "compliant_2.0.json"))
     if not result.success:
         raise SystemExit(f"bench_optimize: the {NEIGHBOUR_SPEED} m/s neighbour did not converge: "
@@ -46,10 +52,34 @@ def _neighbour(robot) -> object:
     return gait_from_solution(problem, result.x, result)[0]
 
 
-def run_case(robot, case: str, init=None):
+def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
+    """Median wall time of one Jacobian with 1 and with ``jobs`` processes, per ground."""
+    from hzd_pin.optimization import GaitProblem, decision_vector_from_gait
+
+    rows = []
+    for kind, ground in (("rigid", "rigid"), ("compliant", "peat")):
+        times = {}
+        for workers in (1, jobs):
+            problem = GaitProblem(robot, load_ground(ground), SPEED,
+                                  OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers))
+            x = decision_vector_from_gait(problem, load_gait(GAITS / f"{kind}_2.0.json"))
+            problem.evaluate(x)
+            runs = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                problem.jacobians(x)
+                runs.append(time.perf_counter() - t0)
+            times[workers] = statistics.median(runs)
+        rows.append({"ground": kind, "serial_s": times[1], "shared_s": times[jobs], "jobs": jobs,
+                     "speedup": times[1] / times[jobs]})
+    return rows
+
+
+def run_case(robot, case: str, init=None, jobs: int = 1):
     ground = load_ground("rigid" if case.startswith("rigid") else "peat")
     t0 = time.perf_counter()
-    problem, result = solve(robot, ground, SPEED, OptimizationOptions(max_floquet=BOUND), init=init)
+    problem, result = solve(robot, ground, SPEED, OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs),
+                            init=init)
     wall = time.perf_counter() - t0
     return {"wall_time_s": wall, "success": bool(result.success), "cot": float(result.cot),
             "max_abs": float(problem.evaluate(result.x)["max_abs"]), "iterations": int(result.iterations)}
@@ -60,18 +90,27 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cases", default=",".join(TARGETS))
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
+    parser.add_argument("--jobs", type=int, default=1, help="processes sharing each Jacobian (default 1)")
+    parser.add_argument("--jacobian", action="store_true", help="first the per-Jacobian table (1 vs --jobs)")
     args = parser.parse_args(argv)
     cases = [c for c in args.cases.split(",") if c]
     unknown = set(cases) - set(TARGETS)
     if unknown:
         parser.error(f"unknown case(s) {', '.join(sorted(unknown))}; valid: {', '.join(TARGETS)}")
     robot = FiveLinkRobot()
-    init = _neighbour(robot) if "compliant_warm" in cases else None
+    if args.jacobian:
+        jobs = max(args.jobs, 2)
+        print(f"one finite-difference Jacobian (bundled 2.0 m/s gait, with the Floquet row), median of {args.repeats}")
+        print(f"| ground | 1 process s | {jobs} processes s | speed-up |")
+        print("|---|---|---|---|")
+        for r in jacobian_table(robot, jobs, args.repeats):
+            print(f"| {r['ground']} | {r['serial_s']:.2f} | {r['shared_s']:.2f} | {r['speedup']:.2f} |", flush=True)
+    init = _neighbour(robot, args.jobs) if "compliant_warm" in cases else None
     rows = []
     for case in cases:
         runs = []
         for k in range(args.repeats):
-            runs.append(run_case(robot, case, init if case == "compliant_warm" else None))
+            runs.append(run_case(robot, case, init if case == "compliant_warm" else None, args.jobs))
             print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}",
                   file=sys.stderr, flush=True)
         times = [r["wall_time_s"] for r in runs]
