@@ -59,6 +59,9 @@ def register(subparsers) -> None:
                    help="gait files chains start from (default: the bundled gaits/; '' for none)")
     p.add_argument("--no-cold-fallback", action="store_true", help="do not try a cold start when warm starts fail")
     p.add_argument("--retry-failed", action="store_true", help="on resume, re-run the points that failed")
+    p.add_argument("--dominance", action="store_true",
+                   help="afterwards re-optimize each point that a same-speed gait of a tighter --max-floquet "
+                        "beats (feasible for it, lower CoT), warm from that gait; kept if better")
     p.add_argument("--urdf", default=None, help="URDF of a five-link biped (default: the bundled prototype)")
     p.add_argument("--method", choices=METHODS, default=d.method)
     p.add_argument("--max-iterations", type=int, default=d.max_iterations, help="per optimizer stage (default %(default)s)")
@@ -97,10 +100,11 @@ def _cmd_sweep(args) -> int:
     if args.scheduler is not None:
         with DaskExecutor(args.scheduler, args.dask_workers) as executor:
             records = run_study(params, out, executor=executor, progress=not args.quiet,
-                                retry_failed=args.retry_failed)
+                                retry_failed=args.retry_failed, dominance=args.dominance)
     else:
         workers = args.workers or max(1, min(os.cpu_count() or 1, 8))
-        records = run_study(params, out, workers=workers, progress=not args.quiet, retry_failed=args.retry_failed)
+        records = run_study(params, out, workers=workers, progress=not args.quiet, retry_failed=args.retry_failed,
+                            dominance=args.dominance)
     converged = [r for r in records if r.get("status") == "converged"]
     failed = [r for r in records if r.get("status") != "converged"]
     unchecked = [r for r in converged if not r.get("check_passed")]

@@ -47,7 +47,7 @@ from .atomic import atomic_open, atomic_path
 from .errors import HzdPinError
 
 __all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "study_points", "study_chains",
-           "load_table", "polish_failed_checks", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE", "bundled_seeds", "DaskExecutor", "StudyError"]
+           "load_table", "polish_failed_checks", "dominated_points", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE", "bundled_seeds", "DaskExecutor", "StudyError"]
 
 STUDY_FILE = "study.toml"
 TABLE_COLUMNS = (
@@ -58,6 +58,7 @@ TABLE_COLUMNS = (
     "dissipated_J", "energy_residual_J", "iterations", "evaluations", "wall_time_s", "gait_file",
 )
 CONTINUATION = ("speed", "stiffness")
+DOMINANCE_RTOL = 1e-3  # a donor must beat a point's CoT by this fraction to trigger the dominance pass
 MAX_POINTS = 2000  # a study larger than this is a typo in --speeds
 THREAD_LIMITS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # one core per worker process
 
@@ -596,8 +597,61 @@ class _ChainWalk:
         self.position += 1
 
 
+def dominated_points(records) -> list[tuple[str, str]]:
+    """``[(key, donor key)]``: converged points for which the study holds a better gait that is
+    feasible for them -- the same ground, stiffness and speed under a *tighter* Floquet bound
+    (every constraint the same, max|Lambda| below the smaller bound) with a lower CoT.  A local
+    optimizer walking one bound's chain can settle on a worse family than its neighbour series
+    (measured: rigid 2.7-3.3 m/s, |Lambda| <= 1.0 above the <= 0.9 optimum); the donor with the
+    lowest CoT is named."""
+    def bound(r):
+        return math.inf if r["max_floquet"] == "inf" else float(r["max_floquet"])
+
+    converged = [r for r in records if r.get("status") == "converged"]
+    out = []
+    for r in converged:
+        donors = [d for d in converged
+                  if (d["ground"], d["stiffness"], d["speed"]) == (r["ground"], r["stiffness"], r["speed"])
+                  and bound(d) < bound(r) and d["max_abs_floquet"] <= bound(r)
+                  and d["cost_of_transport"] < r["cost_of_transport"] * (1.0 - DOMINANCE_RTOL)]
+        if donors:
+            out.append((r["key"], min(donors, key=lambda d: d["cost_of_transport"])["key"]))
+    return out
+
+
+def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_progress: bool, order) -> None:
+    """Re-optimize each dominated point warm from its donor; the new gait replaces the old one
+    only if it converged, passes check and has the lower CoT (else the record notes the try)."""
+    from tqdm import tqdm
+
+    by_key = {p.key: p for p in points}
+    records = {r["key"]: r for r in load_table(out)}
+    pairs = [(k, d) for k, d in dominated_points(records.values())
+             if k in by_key and not {"dominance_try", "replaced_cost_of_transport"} & set(records[k])]  # tried once
+    futures = {}
+    for key, donor in pairs:
+        gait = json.loads((out / records[donor]["gait_file"]).read_text(encoding="utf-8"))
+        futures[executor.submit(solve_point, asdict(params), asdict(by_key[key]),
+                                [(f"dominance from {donor}", gait)])] = key
+    for future in tqdm(cf.as_completed(futures), total=len(futures), desc="hzd-pin sweep: dominance pass",
+                       unit="point", disable=not bar_progress, file=sys.stderr, dynamic_ncols=True):
+        key = futures[future]
+        new, old = future.result(), records[key]
+        better = (new.get("status") == "converged" and new.get("check_passed")
+                  and new["cost_of_transport"] < old["cost_of_transport"])
+        if better:
+            record = _save_result(out, by_key[key], {**new, "replaced_cost_of_transport": old["cost_of_transport"]})
+        else:
+            record = {**old, "dominance_try": (f"from {new.get('start') or 'donor'}: "
+                                               f"{new.get('status')}, CoT {new.get('cost_of_transport')}, "
+                                               f"{new.get('reason', '')}")[:500]}
+            _write_record(out, record)
+        records[key] = record
+    _write_table(out, list(records.values()), order)
+
+
 def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Executor | None = None,
-              progress: bool = True, retry_failed: bool = False) -> list[dict]:
+              progress: bool = True, retry_failed: bool = False, dominance: bool = False) -> list[dict]:
     """Run (or resume) a study into the folder ``out``; returns the point records.
 
     ``executor``: any ``concurrent.futures.Executor`` (e.g. ``dask.distributed.Client(...).
@@ -639,6 +693,8 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
         # others (a remote executor's cores are unknown: 1)
         cores = min(workers, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
         _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, cores if own else 1)
+        if dominance:
+            _dominance_pass(params, out, points, executor, progress, order)
     finally:
         bar.close()
         if own:

@@ -17,7 +17,7 @@ import pytest
 from hzd_pin.check import check_gait
 from hzd_pin.errors import HzdPinError
 from hzd_pin.ground import load_ground, scale_stiffness
-from hzd_pin.study import DaskExecutor, StudyError, StudyParameters, parse_speeds, run_study, study_chains, study_points
+from hzd_pin.study import DaskExecutor, dominated_points, StudyError, StudyParameters, parse_speeds, run_study, study_chains, study_points
 
 # three rigid points near the bundled |Lambda| <= 0.9 gait, few iterations: the pipeline, not the optimum
 SPEEDS = "2.0,2.02,2.04"
@@ -126,6 +126,22 @@ def test_another_study_in_the_same_folder_is_refused(killed_and_resumed):
 
 
 # ----------------------------------------------------------------- structure
+def test_dominated_points_need_a_feasible_better_gait():
+    def rec(bound, speed, cot, max_abs, status="converged", ground="rigid"):
+        key = f"{ground}_L{bound}_v{speed}"
+        return {"key": key, "ground": ground, "stiffness": 1.0, "speed": speed, "max_floquet": bound,
+                "cost_of_transport": cot, "max_abs_floquet": max_abs, "status": status}
+
+    records = [rec(1.0, 3.0, 0.33, 1.0), rec(0.9, 3.0, 0.24, 0.9), rec(0.8, 3.0, 0.26, 0.8),  # 1.0 beaten by 0.9
+               rec(1.0, 2.0, 0.15, 1.0), rec(0.9, 2.0, 0.17, 0.9),  # the trade-off as expected: nothing
+               rec("inf", 2.5, 0.30, 1.3), rec(1.0, 2.5, 0.20, 0.99),  # unconstrained beaten too
+               rec(0.9, 2.7, 0.30, 0.9), rec(0.8, 2.7, 0.20, 0.8, status="failed"),  # failed donors don't count
+               rec(1.0, 3.3, 0.30, 1.0), rec(0.9, 3.3, 0.20, 0.9, ground="peat")]  # other ground: no
+    assert sorted(dominated_points(records)) == [("rigid_L1.0_v3.0", "rigid_L0.9_v3.0"),  # 0.8 costs more
+                                                 ("rigid_Linf_v2.5", "rigid_L1.0_v2.5")]
+
+
+
 def test_parse_speeds():
     assert parse_speeds("1.8:3.3:0.1") == tuple(round(1.8 + 0.1 * k, 10) for k in range(16))
     assert parse_speeds("2.0, 2.5") == (2.0, 2.5)
