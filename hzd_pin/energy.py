@@ -85,11 +85,15 @@ def _ground_power(runner: HybridRunner, z) -> tuple[float, float]:
 
 
 def step_energy(runner: HybridRunner, step: StepResult, panels: int = QUADRATURE_PANELS,
-                points: int = QUADRATURE_ORDER) -> EnergyBalance:
-    """The energy balance of one step of ``runner`` (a :class:`~hzd_pin.step.HybridRunner`)."""
+                points: int = QUADRATURE_ORDER, actuator_work: tuple[float, float] | None = None) -> EnergyBalance:
+    """The energy balance of one step of ``runner`` (a :class:`~hzd_pin.step.HybridRunner`).
+    ``actuator_work``: ``(W+, W-)`` of the step when already integrated on the same nodes
+    (:func:`hzd_pin.gait_builder.cost_of_transport`), else computed here."""
     robot = runner.robot
-    ssp = phase_work(runner, runner.ssp, step.sol_ssp, step.t_ssp, panels, points)
-    flight = phase_work(runner, runner.flight, step.sol_flight, step.t_flight, panels, points)
+    if actuator_work is None:
+        ssp = phase_work(runner, runner.ssp, step.sol_ssp, step.t_ssp, panels, points)
+        flight = phase_work(runner, runner.flight, step.sol_flight, step.t_flight, panels, points)
+        actuator_work = (ssp[0] + flight[0], ssp[1] + flight[1])
     ground_work = damping = elastic = impact = 0.0
     if runner.kind == "compliant":
         times, weights = gauss_legendre_nodes(step.t_ssp, panels, points)
@@ -108,4 +112,4 @@ def step_energy(runner: HybridRunner, step: StepResult, panels: int = QUADRATURE
         v_end = v_plus
     # the energy is invariant under the relabelling and the shift in x: compare E directly
     change = robot.energy(q_end, v_end) - robot.energy(start.q, start.v)
-    return EnergyBalance(ssp[0] + flight[0], ssp[1] + flight[1], ground_work, damping, elastic, impact, jump, change)
+    return EnergyBalance(actuator_work[0], actuator_work[1], ground_work, damping, elastic, impact, jump, change)

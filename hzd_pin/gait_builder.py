@@ -116,5 +116,6 @@ def build_gait(runner: HybridRunner, step: StepResult, speed: float, floquet: Fl
         solver=solver,
         trajectory=Trajectory(**samples),
         extra={"work": {"positive_J": work["positive_work"], "negative_J": work["negative_work"]},
-               "energy": step_energy(runner, step).to_dict()},
+               "energy": step_energy(runner, step, actuator_work=(work["positive_work"],
+                                                                  work["negative_work"])).to_dict()},
     )

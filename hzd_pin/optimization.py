@@ -840,11 +840,12 @@ def _convert(problem: GaitProblem, alpha_s, alpha_f, z_s, z_f, t_s, t_f, xi_s, x
     return problem.layout.pack(alpha_s, alpha_f, z_s, z_f, t_s, t_f)
 
 
-def _file_violation(problem: GaitProblem, run: HybridRunner, x, z_star) -> float:
+def _file_violation(problem: GaitProblem, run: HybridRunner, x, z_star, step=None) -> float:
     """Max scaled constraint violation of the decision vector a gait file with the orbit through
     ``z_star`` gives (controller of ``x``; ``z_f+``, ``t_s``, ``t_f`` of the event-located step,
-    as :func:`decision_vector_from_gait` reads them back); inf if the step fails."""
-    step = run.step(z_star)
+    as :func:`decision_vector_from_gait` reads them back); inf if the step fails.  ``step``: the
+    step from ``z_star`` when already integrated."""
+    step = run.step(z_star) if step is None else step
     if not step.success:
         return np.inf
     L = problem.layout
@@ -887,7 +888,8 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
         # while the polished point held them to 1e-10 (measured on rigid 3.0 m/s)
         try:
             candidate, step, res = periodic_orbit(run, z_star)
-            if res < residual and _file_violation(tight, run, x, candidate) < _file_violation(tight, run, x, z_star):
+            if res < residual and (_file_violation(tight, run, x, candidate)
+                                   < _file_violation(tight, run, x, z_star, first)):
                 z_star = candidate
         except ValueError:
             pass  # not periodic to the file's tolerance: check will say so
