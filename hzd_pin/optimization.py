@@ -95,12 +95,21 @@ STALL_WINDOW, STALL_RTOL, STALL_VIOLATION = 15, 1e-3, 0.1
 # SLSQP creeps along the constraints (measured, rigid 2 m/s: 0.5 % per 15 iterations for 80+
 # iterations): a stall is less than 0.5 % over 20 iterations
 SLSQP_STALL_WINDOW, SLSQP_STALL_RTOL = 20, 5e-3
+# ... and (OptimizationOptions.stall_window / stall_rtol) SLSQP stops when its *best* iterate (the
+# one that would be polished) has not improved by stall_rtol over stall_window iterations: measured
+# on a rigid warm start 2.0 -> 2.1 m/s, the best CoT was 0.15828 at iteration 7, 0.15815 at 10 and
+# 0.15803 at 15, while the iterates bounced (violations 1e-4..6e-2) and then left the feasible
+# region (violation 2.7 from iteration 20) until the divergence stop at 27
 WARM_FLOQUET_SLACK = 0.1  # a warm start this close to the Floquet bound goes straight to stage 2
 WARM_RESTORE_ABOVE = 1e-3  # scaled violation of a warm start above which feasibility is restored first
 # SLSQP safeguards: the best iterate is the most efficient one within BEST_VIOLATION (the polish
 # converges quadratically from there); the run stops when DIVERGED_WINDOW iterations in a row
 # are beyond DIVERGED_VIOLATION after a best iterate exists
 BEST_VIOLATION, DIVERGED_VIOLATION, DIVERGED_WINDOW = 0.05, 1.0, 8
+# restore_feasibility stops once the violation is below this multiple of the integrator's rtol and
+# an iteration no longer halves it (measured, compliant warm start at rtol 1e-9: 1.3e-7 after 4
+# iterations, then 12 more Jacobians creeping 2.8e-8 -> 1.0e-8 toward the 1e-10 target)
+RESTORE_NOISE_FLOOR = 100.0
 POLISH_ITERATIONS = 60  # projected-Newton feasibility polish after the optimizer (restore_feasibility)
 SSP_CONSTRAINTS = ("h1 normal force", "h2 friction cone, F_x <= mu F_z", "h2 friction cone, -F_x <= mu F_z",
                    "h3 stance foot in ground", "h4 swing foot clear (>= swing_clearance)", "h5 stance knee", "h6 swing knee")
@@ -141,6 +150,10 @@ class OptimizationOptions:
     # optima brush the ground with the swing foot (h4 active: 2e-9 m) and trip in the closed loop
     # at the paper's 20 % perturbation (measured, both gains), so the default keeps 2 cm
     swing_clearance: float = 0.02
+    # SLSQP stops when its best iterate improved the CoT by less than stall_rtol (relative) over the
+    # last stall_window iterations (see SLSQP_STALL_WINDOW); stall_window 0: no such stop
+    stall_window: int = 6
+    stall_rtol: float = 1e-3
     # s; lower bound on t_flight (the paper has none; the optimizer then shortens the flight to
     # ~0.02 s, a gait that a perturbed closed loop may not lift off from in time)
     min_flight_time: float = 0.0
@@ -718,7 +731,9 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
             if radius < 1e-12:
                 break
             continue
-        y, out, viol = y + t * d, trial, v_trial
+        y, out, viol, progress_ratio = y + t * d, trial, v_trial, v_trial / viol
+        if viol < RESTORE_NOISE_FLOOR * problem.options.step.rtol and progress_ratio > 0.5:
+            break  # at the integrator's noise floor Newton no longer converges: stop, don't creep
         radius = min(2.0 * radius, 10.0) if t == 1.0 else max(t * np.abs(d).max(), 1e-9)
     return y * S
 
@@ -754,6 +769,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
 
     history = []
     best = {"cot": np.inf, "y": None}  # the most efficient iterate within BEST_VIOLATION of feasibility
+    best_history = []  # best["cot"] after each iteration
 
     def callback(*args):
         state["iteration"] += 1
@@ -766,10 +782,14 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         history.append((out["cot"], viol))
         if viol <= BEST_VIOLATION and out["cot"] < best["cot"]:
             best.update(cot=out["cot"], y=np.array(y, dtype=float))
+        best_history.append(best["cot"])
         cots = [c for c, _ in history]
         window, rtol = (SLSQP_STALL_WINDOW, SLSQP_STALL_RTOL) if opts.method == "SLSQP" else (STALL_WINDOW, STALL_RTOL)
         stalled = (len(history) > window and viol <= STALL_VIOLATION
                    and cots[-1 - window] - cots[-1] < rtol * abs(cots[-1]))
+        w = opts.stall_window
+        if opts.method == "SLSQP" and w > 0 and len(best_history) > w and np.isfinite(best_history[-1 - w]):
+            stalled = stalled or best_history[-1 - w] - best_history[-1] < opts.stall_rtol * best_history[-1]
         # SLSQP can leave the feasible region for good (measured: a step to violation 27 on rigid
         # ground from which it did not return): stop once it stays far out for a while
         diverged = (best["y"] is not None and len(history) >= DIVERGED_WINDOW
