@@ -38,15 +38,16 @@ def _group(name: str) -> str:
     return name.split(" (")[0].split(" [")[0]
 
 
-def problem_of_gait(gait, step: StepOptions | None = None) -> GaitProblem:
+def problem_of_gait(gait, step: StepOptions | None = None, **options) -> GaitProblem:
     """The problem of eq. (24) a gait file was optimized for (robot, ground, speed, bounds from
-    the file; ``step`` the integrator settings, default the optimizer's)."""
+    the file; ``step`` the integrator settings, default the optimizer's; ``options`` more
+    :class:`OptimizationOptions` fields)."""
     robot = FiveLinkRobot(resolve_urdf_path(gait))
     check_urdf_matches(gait, robot)
     ground = ground_from_dict(gait.ground, name=gait.ground.get("kind", "ground"))
     options = OptimizationOptions(max_floquet=gait.solver.get("max_floquet"),
                                   swing_clearance=gait.solver.get("swing_clearance_m", 0.0),
-                                  min_flight_time=gait.solver.get("min_flight_time_s", 0.0))
+                                  min_flight_time=gait.solver.get("min_flight_time_s", 0.0), **options)
     return GaitProblem(robot, ground, gait.speed, options if step is None else replace(options, step=step))
 
 
@@ -55,7 +56,7 @@ def check_gait(path) -> dict:
     gait = load_gait(path)
     # re-simulated at the tolerance the file was written with (the optimizer's rtol 1e-9 leaves
     # ~1e-6 of integration error in the scaled residuals, a tenth of CONSTRAINT_TOL)
-    problem = problem_of_gait(gait, StepOptions(rtol=GAIT_FILE_RTOL, atol=GAIT_FILE_RTOL))
+    problem = problem_of_gait(gait, StepOptions(rtol=GAIT_FILE_RTOL, atol=GAIT_FILE_RTOL), floquet_backoff=0.0)
     robot, ground, max_floquet = problem.robot, problem.ground, problem.options.max_floquet
     x = decision_vector_from_gait(problem, gait)
     out = problem.evaluate(x)
@@ -122,7 +123,7 @@ def check_gait(path) -> dict:
         if abs(cot - gait.cost_of_transport) > COT_RTOL * max(abs(gait.cost_of_transport), 1e-12):
             failures.append(f"cost of transport {cot:.5f} differs from the file's {gait.cost_of_transport:.5f}")
         if max_floquet is not None and floquet.max_abs >= max_floquet:
-            failures.append(f"max |Lambda| {floquet.max_abs:.4f} >= bound {max_floquet}")
+            failures.append(f"max |Lambda| {floquet.max_abs:.8f} >= bound {max_floquet}")
     lines.append("  constraint margins (scaled; >= 0 holds, equalities show -|residual|):")
     for name, value in margins.items():
         flag = "" if value >= -CONSTRAINT_TOL else "   <-- violated"

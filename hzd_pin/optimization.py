@@ -150,6 +150,11 @@ class OptimizationOptions:
     # optima brush the ground with the swing foot (h4 active: 2e-9 m) and trip in the closed loop
     # at the paper's 20 % perturbation (measured, both gains), so the default keeps 2 cm
     swing_clearance: float = 0.02
+    # h_Lambda holds max|Lambda| <= max_floquet - floquet_backoff: the gait file's orbit, re-solved
+    # at rtol 1e-12, moved |Lambda| by ~1e-8 and check's strict max|Lambda| < bound then failed
+    # points the optimizer left on the bound (measured: rigid 3.0 m/s, |Lambda| <= 0.8: 0.8000000x).
+    # check judges the file against the bound itself (backoff 0)
+    floquet_backoff: float = 1e-6
     # SLSQP stops when its best iterate improved the CoT by less than stall_rtol (relative) over the
     # last stall_window iterations (see SLSQP_STALL_WINDOW); stall_window 0: no such stop
     stall_window: int = 6
@@ -461,7 +466,8 @@ class GaitProblem:
                 max_abs = floquet_multipliers(M, run.flight(0.0, seg_f.z_end)).max_abs
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
                 return self._failed(f"monodromy: {exc}")
-            ineq = np.append(ineq, (self.options.max_floquet - max_abs) / FLOQUET_SCALE)
+            bound = self.options.max_floquet - self.options.floquet_backoff
+            ineq = np.append(ineq, (bound - max_abs) / FLOQUET_SCALE)
         positive = seg_s.positive_work + seg_f.positive_work
         cot = positive / (m * GRAVITY * max(step_length, 1e-3))
         return {"ok": True, "message": "ok", "cot": cot, "eq": eq, "ineq": ineq, "step_length": step_length,
@@ -731,10 +737,18 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
             if radius < 1e-12:
                 break
             continue
+        if t == 1.0 and np.all(y + 2.0 * d >= lb):
+            # the doubled step: where the max violation is a row that behaves like a double root
+            # (measured: h_Lambda near its bound, each full Newton step halved it -- 23 iterations
+            # from 1e-2 to 1e-7), 2 d lands on it; kept only if better
+            doubled = problem.evaluate((y + 2.0 * d) * S)
+            v_doubled = _max_violation(doubled) if doubled["ok"] else np.inf
+            if v_doubled < v_trial:
+                t, trial, v_trial = 2.0, doubled, v_doubled
         y, out, viol, progress_ratio = y + t * d, trial, v_trial, v_trial / viol
         if viol < RESTORE_NOISE_FLOOR * problem.options.step.rtol and progress_ratio > 0.5:
             break  # at the integrator's noise floor Newton no longer converges: stop, don't creep
-        radius = min(2.0 * radius, 10.0) if t == 1.0 else max(t * np.abs(d).max(), 1e-9)
+        radius = min(2.0 * radius, 10.0) if t >= 1.0 else max(t * np.abs(d).max(), 1e-9)
     return y * S
 
 
@@ -789,7 +803,10 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
                    and cots[-1 - window] - cots[-1] < rtol * abs(cots[-1]))
         w = opts.stall_window
         if opts.method == "SLSQP" and w > 0 and len(best_history) > w and np.isfinite(best_history[-1 - w]):
-            stalled = stalled or best_history[-1 - w] - best_history[-1] < opts.stall_rtol * best_history[-1]
+            # ... at a near-feasible iterate: far outside, the best is stale because SLSQP is still
+            # on its way back (measured: 6 iterates at violation 0.1-0.4 with CoT below the best)
+            stalled = stalled or (viol <= BEST_VIOLATION
+                                  and best_history[-1 - w] - best_history[-1] < opts.stall_rtol * best_history[-1])
         # SLSQP can leave the feasible region for good (measured: a step to violation 27 on rigid
         # ground from which it did not return): stop once it stays far out for a while
         diverged = (best["y"] is not None and len(history) >= DIVERGED_WINDOW
@@ -945,9 +962,17 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
         if violations(free, x0)[0] > WARM_RESTORE_ABOVE:
             # another speed or ground: first back onto g = 0, h >= 0 (measured: trust-constr from
             # the rigid gait on peat with the bound starts at violation ~1e2 and stalls)
+            # a start near its bound goes straight to stage 2 (below): restore the bound with the rest,
+            # else SLSQP starts outside it (measured, compliant 2.0 -> 2.1 m/s: |Lambda| 0.028 over
+            # the bound after the restoration without it, and the SLSQP path from there depended on
+            # 1e-8 details of the start)
+            start = problem.evaluate(x0)
+            near = bool(problem.options.max_floquet is not None and start["ok"]
+                        and start["max_abs"] < problem.options.max_floquet + WARM_FLOQUET_SLACK)
             if progress is not None:
-                progress({"message": "warm start: restoring feasibility first"})
-            x0 = restore_feasibility(problem, x0, progress=progress)
+                progress({"message": "warm start: restoring feasibility first"
+                                     + (" (with the stability bound)" if near else "")})
+            x0 = restore_feasibility(problem, x0, progress=progress, keep_floquet=near)
         return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK)
     if problem.kind == "compliant":
         # rigid ground first, then continue to the compliant ground from that gait (measured:
