@@ -687,7 +687,17 @@ def _feasibility_step(eq, ineq, Je, Ji, lower, upper):
     res = minimize(lambda d: 0.5 * d @ d, np.clip(np.zeros(n), lower, upper), jac=lambda d: d, method="SLSQP",
                    constraints=constraints, bounds=Bounds(lower, upper),
                    options={"maxiter": 100, "ftol": 1e-15})
-    return res.x
+    if res.success or np.abs(res.x).max() > 0.0:
+        return res.x  # (SLSQP's compromise when the linearisation is inconsistent is a useful step)
+    # ... unless it stopped at d = 0 (SLSQP: "incompatible constraints" at its first iterate, which
+    # ended the restoration at its first iteration -- measured from the rigid 2 m/s gait on peat):
+    # the Gauss-Newton least-squares step on the equalities and the violated inequalities
+    violated = ineq < 0.0
+    A = np.vstack([Je, Ji[violated]])
+    r = np.concatenate([eq, ineq[violated]])
+    d = np.linalg.lstsq(A, -r, rcond=1e-10)[0]
+    scale = min(1.0, *(u / v for u, v in zip(upper, d) if v > u), *(lo / v for lo, v in zip(lower, d) if v < lo))
+    return scale * d  # shortened to the trust box along its own direction
 
 
 def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None, tolerance: float = 1e-10,
