@@ -687,9 +687,9 @@ def _feasibility_step(eq, ineq, Je, Ji, lower, upper):
     res = minimize(lambda d: 0.5 * d @ d, np.clip(np.zeros(n), lower, upper), jac=lambda d: d, method="SLSQP",
                    constraints=constraints, bounds=Bounds(lower, upper),
                    options={"maxiter": 100, "ftol": 1e-15})
-    if res.success or np.abs(res.x).max() > 0.0:
+    if res.success or np.abs(res.x).max() > 1e-8 * max(np.abs(upper).max(), 1e-300):
         return res.x  # (SLSQP's compromise when the linearisation is inconsistent is a useful step)
-    # ... unless it stopped at d = 0 (SLSQP: "incompatible constraints" at its first iterate, which
+    # ... unless it stopped at d ~ 0 (SLSQP: "incompatible constraints"; measured |d| 4e-13, which
     # ended the restoration at its first iteration -- measured from the rigid 2 m/s gait on peat):
     # the Gauss-Newton least-squares step on the equalities and the violated inequalities
     violated = ineq < 0.0
