@@ -25,7 +25,7 @@ from .floquet import FloquetResult
 from .stability import floquet_finite_difference, floquet_variational
 from .step import HybridRunner, StepOptions
 
-__all__ = ["check_gait", "polish_gait", "problem_of_gait", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
+__all__ = ["check_gait", "polish_gait", "problem_of_gait", "checked_gait", "check_gait_dict", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
 
 PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
 CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
@@ -158,3 +158,31 @@ def polish_gait(gait):
                                 float(record.get("wall_time_s", 0.0)), [])
     polished = gait_from_solution(problem, x, result)[0]
     return replace(polished, solver={**record, "polished_by": f"hzd-pin polish {__version__}"})
+
+
+def check_gait_dict(gait) -> dict:
+    """:func:`check_gait` of an in-memory gait (written to a temporary file, as check reads files)."""
+    import tempfile
+    from pathlib import Path
+
+    from .gait import save_gait
+
+    with tempfile.TemporaryDirectory(prefix="hzd-pin-check-") as tmp:
+        return check_gait(save_gait(gait, Path(tmp) / "gait.json"))
+
+
+def checked_gait(gait) -> tuple[object, dict]:
+    """``(gait, report)``: the check of a freshly built gait file, and when it fails, of the file
+    :func:`polish_gait` makes from it -- the polished one is returned if it passes.  On the bound
+    max|Lambda| = 1 the file builder's orbit re-solve can leave 1e-5 residuals (measured: a warm
+    start 2.0 -> 2.1 m/s on peat, hybrid invariance 3.7e-5 and periodicity 6.8e-6 over
+    tolerance; polished: passes, CoT equal to 1e-5)."""
+    report = check_gait_dict(gait)
+    if report["passed"]:
+        return gait, report
+    try:
+        polished = polish_gait(gait)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        return gait, report
+    second = check_gait_dict(polished)
+    return (polished, second) if second["passed"] else (gait, report)

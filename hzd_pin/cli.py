@@ -147,10 +147,17 @@ def _cmd_optimize(args) -> int:
         print(f"hzd-pin: error: no feasible gait (max violation {result.max_violation:.2e}): {worst}", file=sys.stderr)
         return 1
     gait, step, floquet = gait_from_solution(problem, result.x, result)
+    if result.success:
+        from .check import checked_gait
+
+        gait, report = checked_gait(gait)  # polished once more where the file fails check
+        if not report["passed"]:
+            print(f"hzd-pin: warning: the gait file fails hzd-pin check: {'; '.join(report['failures'])[:300]}",
+                  file=sys.stderr)
     save_gait(gait, out)
     print(f"{'wrote' if result.success else 'wrote INFEASIBLE (--keep-best)'} {out}: CoT {gait.cost_of_transport:.4f}, "
           f"step {gait.step_length:.3f} m, t_ssp {gait.t_ssp:.3f} s, t_flight {gait.t_flight:.3f} s, "
-          f"max |Lambda| {floquet.max_abs:.4f}, {result.iterations} iterations, {result.wall_time:.0f} s")
+          f"max |Lambda| {gait.floquet['max_abs']:.4f}, {result.iterations} iterations, {result.wall_time:.0f} s")
     return 0 if result.success else 1
 
 

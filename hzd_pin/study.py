@@ -356,9 +356,9 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
             except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
                 reasons.append(f"{label}: {exc}")
                 continue
-            gait = replace(gait, solver={**gait.solver, "study_start": label})
+            gait, check = check_gait_object(replace(gait, solver={**gait.solver, "study_start": label}), polish=True)
             record.update(status="converged", start=label, **_summary(gait, robot.mass), gait=gait_to_dict(gait),
-                          **check_gait_object(gait))
+                          **check)
             break
     except Exception as exc:  # noqa: BLE001 - a point's failure is data, not a crash of the study
         reasons.append(f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})")
@@ -368,23 +368,23 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
     return record
 
 
-def check_gait_object(gait) -> dict:
+def check_gait_object(gait, polish: bool = False):
     """``hzd-pin check`` of a gait (written to a temporary file): ``{"check_passed": bool,
     "check_failures": "..."}`` for the point record (the optimizer converging is not the file
-    passing: a point on its Floquet bound can fail the re-simulation)."""
-    import tempfile
+    passing: a point on its Floquet bound can fail the re-simulation).  ``polish``: return
+    ``(gait, fields)`` with the polished gait where that one passes (:func:`hzd_pin.check.checked_gait`)."""
+    from .check import check_gait_dict, checked_gait
 
-    from .check import check_gait
-    from .gait import save_gait
-
-    with tempfile.TemporaryDirectory(prefix="hzd-pin-check-") as tmp:
-        path = Path(tmp) / "gait.json"
-        save_gait(gait, path)
-        try:
-            report = check_gait(path)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
-            return {"check_passed": False, "check_failures": f"check could not run: {exc}"}
-    return {"check_passed": bool(report["passed"]), "check_failures": "; ".join(report["failures"])[:2000]}
+    try:
+        if polish:
+            gait, report = checked_gait(gait)
+        else:
+            report = check_gait_dict(gait)  # this gait as it is (its file stays as it is)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
+        fields = {"check_passed": False, "check_failures": f"check could not run: {exc}"}
+        return (gait, fields) if polish else fields
+    fields = {"check_passed": bool(report["passed"]), "check_failures": "; ".join(report["failures"])[:2000]}
+    return (gait, fields) if polish else fields
 
 
 def _check_finished(out: Path, records: dict, progress: bool) -> None:

@@ -226,3 +226,8 @@ def test_polish_repairs_a_gait_file_whose_orbit_drifted(robot, tmp_path, monkeyp
     assert after["passed"], after["lines"][-1]
     assert polished.cost_of_transport == pytest.approx(drifted.cost_of_transport, rel=1e-4)
     assert polished.solver["iterations"] == 7 and polished.solver["polished_by"].startswith("hzd-pin polish")
+    # what hzd-pin optimize and the study workers do with a fresh file: check, polish once if it fails
+    from hzd_pin.check import checked_gait
+
+    repaired, report = checked_gait(drifted)
+    assert report["passed"] and "polished_by" in repaired.solver
