@@ -25,7 +25,8 @@ from .floquet import FloquetResult
 from .stability import floquet_finite_difference, floquet_variational
 from .step import HybridRunner, StepOptions
 
-__all__ = ["check_gait", "polish_gait", "problem_of_gait", "checked_gait", "check_gait_dict", "PERIODICITY_TOL", "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
+__all__ = ["check_gait", "check_loaded_gait", "checked_gait", "polish_gait", "problem_of_gait", "PERIODICITY_TOL",
+           "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
 
 PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
 CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
@@ -160,7 +161,7 @@ def polish_gait(gait):
     return replace(polished, solver={**record, "polished_by": f"hzd-pin polish {__version__}"})
 
 
-def check_gait_dict(gait) -> dict:
+def check_loaded_gait(gait) -> dict:
     """:func:`check_gait` of an in-memory gait (written to a temporary file, as check reads files)."""
     import tempfile
     from pathlib import Path
@@ -177,12 +178,12 @@ def checked_gait(gait) -> tuple[object, dict]:
     max|Lambda| = 1 the file builder's orbit re-solve can leave 1e-5 residuals (measured: a warm
     start 2.0 -> 2.1 m/s on peat, hybrid invariance 3.7e-5 and periodicity 6.8e-6 over
     tolerance; polished: passes, CoT equal to 1e-5)."""
-    report = check_gait_dict(gait)
+    report = check_loaded_gait(gait)
     if report["passed"]:
         return gait, report
     try:
         polished = polish_gait(gait)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
         return gait, report
-    second = check_gait_dict(polished)
+    second = check_loaded_gait(polished)
     return (polished, second) if second["passed"] else (gait, report)

@@ -146,7 +146,7 @@ def _cmd_optimize(args) -> int:
         worst = "; ".join(f"{name} ({v:.2e})" for name, v in result.worst_constraints)
         print(f"hzd-pin: error: no feasible gait (max violation {result.max_violation:.2e}): {worst}", file=sys.stderr)
         return 1
-    gait, step, floquet = gait_from_solution(problem, result.x, result)
+    gait = gait_from_solution(problem, result.x, result)[0]
     if result.success:
         from .check import checked_gait
 
@@ -174,31 +174,29 @@ def _cmd_check(args) -> int:
 
 
 def _cmd_polish(args) -> int:
-    import tempfile
-
-    from .check import check_gait, polish_gait
+    from .check import check_loaded_gait, polish_gait
     from .gait import load_gait, save_gait
 
     out = Path(args.output)
     if not out.parent.is_dir():
         raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
     gait = polish_gait(load_gait(args.gait))
-    with tempfile.TemporaryDirectory(prefix="hzd-pin-polish-", dir=out.parent) as tmp:
-        candidate = Path(tmp) / out.name
-        save_gait(gait, candidate)
-        report = check_gait(candidate)
-        if not report["passed"]:
-            print(f"hzd-pin: error: the polished gait still fails check: {'; '.join(report['failures'])}",
-                  file=sys.stderr)
-            return 1
-        candidate.replace(out)
+    report = check_loaded_gait(gait)
+    if not report["passed"]:
+        print(f"hzd-pin: error: the polished gait still fails check: {'; '.join(report['failures'])}",
+              file=sys.stderr)
+        return 1
+    save_gait(gait, out)  # atomic
     print(f"wrote {out}: passes hzd-pin check (CoT {gait.cost_of_transport:.5f}, "
           f"max |Lambda| {gait.floquet['max_abs']:.5f})")
     return 0
 
 
 # ---------------------------------------------------------------------- parser
-DEFAULT_JOBS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+def _default_jobs() -> int:
+    from .optimization import available_cores
+
+    return max(1, min(4, available_cores()))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -254,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scipy optimizer (default SLSQP; see the README for the measured comparison)")
     opt.add_argument("--max-iterations", type=int, default=OptimizationOptions.max_iterations,
                      help="per optimizer stage (default %(default)s)")
-    opt.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="N",
+    opt.add_argument("--jobs", type=int, default=_default_jobs(), metavar="N",
                      help="processes sharing each finite-difference Jacobian (default %(default)s: this machine's "
                           "cores, at most 4; same result for any N)")
     opt.add_argument("--keep-best", action="store_true", help="on failure, write the best point, marked infeasible")

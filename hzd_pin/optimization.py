@@ -41,6 +41,7 @@ only the flight segment (``x(z_f+)`` enters both phase normalisations, so it re-
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -570,6 +571,12 @@ class GaitProblem:
 
 
 _CAN_FORK = "fork" in multiprocessing.get_all_start_methods()
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
 _FORK_TASK = None  # (problem, x, base evaluation) of the Jacobian in progress, for the forked children
 
 

@@ -47,7 +47,8 @@ from .atomic import atomic_open, atomic_path
 from .errors import HzdPinError
 
 __all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "study_points", "study_chains",
-           "load_table", "polish_failed_checks", "dominated_points", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE", "bundled_seeds", "DaskExecutor", "StudyError"]
+           "load_table", "polish_failed_checks", "dominated_points", "parse_speeds", "TABLE_COLUMNS", "STUDY_FILE",
+           "bundled_seeds", "DaskExecutor", "StudyError"]
 
 STUDY_FILE = "study.toml"
 TABLE_COLUMNS = (
@@ -356,7 +357,8 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
             except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
                 reasons.append(f"{label}: {exc}")
                 continue
-            gait, check = check_gait_object(replace(gait, solver={**gait.solver, "study_start": label}), polish=True)
+            # checked, and polished once more where the file fails check (as hzd-pin optimize does)
+            gait, check = _checked(replace(gait, solver={**gait.solver, "study_start": label}), polish=True)
             record.update(status="converged", start=label, **_summary(gait, robot.mass), gait=gait_to_dict(gait),
                           **check)
             break
@@ -368,23 +370,18 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
     return record
 
 
-def check_gait_object(gait, polish: bool = False):
-    """``hzd-pin check`` of a gait (written to a temporary file): ``{"check_passed": bool,
-    "check_failures": "..."}`` for the point record (the optimizer converging is not the file
-    passing: a point on its Floquet bound can fail the re-simulation).  ``polish``: return
-    ``(gait, fields)`` with the polished gait where that one passes (:func:`hzd_pin.check.checked_gait`)."""
-    from .check import check_gait_dict, checked_gait
+def _checked(gait, polish: bool) -> tuple:
+    """``(gait, {"check_passed": bool, "check_failures": "..."})``: ``hzd-pin check`` of a gait for
+    its point record (the optimizer converging is not the file passing: a point on its Floquet
+    bound can fail the re-simulation).  ``polish``: a failing gait is made once more from its own
+    point and returned instead if that one passes (:func:`hzd_pin.check.checked_gait`)."""
+    from .check import check_loaded_gait, checked_gait
 
     try:
-        if polish:
-            gait, report = checked_gait(gait)
-        else:
-            report = check_gait_dict(gait)  # this gait as it is (its file stays as it is)
+        gait, report = checked_gait(gait) if polish else (gait, check_loaded_gait(gait))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
-        fields = {"check_passed": False, "check_failures": f"check could not run: {exc}"}
-        return (gait, fields) if polish else fields
-    fields = {"check_passed": bool(report["passed"]), "check_failures": "; ".join(report["failures"])[:2000]}
-    return (gait, fields) if polish else fields
+        return gait, {"check_passed": False, "check_failures": f"check could not run: {exc}"}
+    return gait, {"check_passed": bool(report["passed"]), "check_failures": "; ".join(report["failures"])[:2000]}
 
 
 def _check_finished(out: Path, records: dict, progress: bool) -> None:
@@ -398,7 +395,7 @@ def _check_finished(out: Path, records: dict, progress: bool) -> None:
     for record in tqdm(missing, desc="hzd-pin sweep: checking finished gaits", unit="gait", disable=not progress,
                        file=sys.stderr, dynamic_ncols=True):
         try:
-            result = check_gait_object(load_gait(out / record["gait_file"]))
+            result = _checked(load_gait(out / record["gait_file"]), polish=False)[1]
         except (OSError, KeyError, HzdPinError) as exc:
             result = {"check_passed": False, "check_failures": f"gait file unreadable: {exc}"}
         record.update(result)
@@ -436,7 +433,7 @@ def polish_failed_checks(out, progress: bool = True) -> list[dict]:
             changes.append({"key": record["key"], "before": record.get("check_failures"), "after": f"polish: {exc}",
                             "cot_before": record.get("cost_of_transport"), "cot_after": None})
             continue
-        check = check_gait_object(gait)
+        check = _checked(gait, polish=False)[1]
         changes.append({"key": record["key"], "before": record.get("check_failures"),
                         "after": check["check_failures"] if not check["check_passed"] else "passes",
                         "cot_before": old.cost_of_transport, "cot_after": gait.cost_of_transport})
@@ -546,6 +543,11 @@ def _save_result(out: Path, point: Point, record: dict) -> dict:
     return record
 
 
+def _to_compute(record: dict | None, retry_failed: bool) -> bool:
+    """A point with this record (None: none yet) is computed by this run."""
+    return record is None or (retry_failed and record.get("status") != "converged")
+
+
 class _ChainWalk:
     """The state of one chain: which point is next and where it warm-starts from."""
 
@@ -561,19 +563,15 @@ class _ChainWalk:
 
     def has_work(self, retry_failed: bool) -> bool:
         """A point of this chain is in flight or still to compute."""
-        for position in range(self.position, len(self.chain.order)):
-            record = self.done.get(self.chain.points[self.chain.order[position]].key)
-            if record is None or (retry_failed and record.get("status") != "converged"):
-                return True
-        return False
+        return any(_to_compute(self.done.get(self.chain.points[self.chain.order[position]].key), retry_failed)
+                   for position in range(self.position, len(self.chain.order)))
 
     def next_task(self, retry_failed: bool):
         """``(point, starts)`` of the next point to compute, or None when the chain is done."""
         c = self.chain
         while self.position < len(c.order):
             point = c.points[c.order[self.position]]
-            record = self.done.get(point.key)
-            if record is None or (retry_failed and record.get("status") != "converged"):
+            if _to_compute(self.done.get(point.key), retry_failed):
                 break
             self.position += 1
         else:
@@ -655,8 +653,8 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     """Run (or resume) a study into the folder ``out``; returns the point records.
 
     ``executor``: any ``concurrent.futures.Executor`` (e.g. ``dask.distributed.Client(...).
-    get_executor()``); default a local process pool of ``workers`` single-threaded processes.  Every finished point is on disk before the next is submitted; the
-    table is rewritten after each.  Ctrl-C stops the run keeping the finished points.
+    get_executor()``); default a local process pool of ``workers`` single-threaded processes.
+    Every finished point is on disk before the next is submitted; the table is rewritten after each.  Ctrl-C stops the run keeping the finished points.
     """
     from tqdm import tqdm
 
@@ -675,7 +673,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     order = [p.key for p in points]
     walks = [_ChainWalk(c, _nearest_seed(seeds, c.points[c.order[0]]), done, out) for c in chains]
     params_dict = asdict(params)
-    finished = sum(1 for k in order if k in done and not (retry_failed and done[k].get("status") != "converged"))
+    finished = sum(not _to_compute(done.get(k), retry_failed) for k in order)
     bar = tqdm(total=len(points), initial=finished, desc="hzd-pin sweep", unit="point", disable=not progress,
                file=sys.stderr, dynamic_ncols=True)
     # always worker processes, also for 1 worker: in this process BLAS may run multi-threaded, which
@@ -691,7 +689,9 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     try:
         # the local pool's cores that finished chains leave idle go to the Jacobians of the
         # others (a remote executor's cores are unknown: 1)
-        cores = min(workers, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+        from .optimization import available_cores
+
+        cores = min(workers, available_cores())
         _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, cores if own else 1)
         if dominance:
             _dominance_pass(params, out, points, executor, progress, order)
