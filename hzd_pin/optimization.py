@@ -40,6 +40,7 @@ only the flight segment (``x(z_f+)`` enters both phase normalisations, so it re-
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import time
@@ -111,6 +112,20 @@ BEST_VIOLATION, DIVERGED_VIOLATION, DIVERGED_WINDOW = 0.05, 1.0, 8
 # an iteration no longer halves it (measured, compliant warm start at rtol 1e-9: 1.3e-7 after 4
 # iterations, then 12 more Jacobians creeping 2.8e-8 -> 1.0e-8 toward the 1e-10 target)
 RESTORE_NOISE_FLOOR = 100.0
+# ... and when RESTORE_STALL_WINDOW iterations reduced it by less than RESTORE_STALL_RTOL (measured,
+# heuristic start on peat at 2 m/s: 2.93e-3 -> 2.78e-3 over iterations 31-40, the minimax LP at a
+# balance of rows; SLSQP from there reached feasibility)
+RESTORE_STALL_WINDOW, RESTORE_STALL_RTOL = 5, 0.1
+# restoration steps (_feasibility_steps): the QP's minimum-norm step alone when it brings the
+# linearised violation below this fraction of the current one, else the minimax LP step too; the LP
+# leaves out inequality rows satisfied by more than FAR_INEQUALITY (scaled)
+CONSISTENT_LINEARISATION, FAR_INEQUALITY = 1e-3, 1e3
+# SLSQP exits that are breakdowns, not convergence (4 inequality constraints incompatible, 5/6
+# singular matrix E/C in the LSQ subproblem, 7 rank-deficient equality subproblem, 8 positive
+# directional derivative in the line search), and our divergence stop (DIVERGED_STATUS): optimize_gait
+# restarts from the polished best point, with a fresh quasi-Newton Hessian
+DIVERGED_STATUS = -1
+SLSQP_BREAKDOWN, SLSQP_RESTARTS = (4, 5, 6, 7, 8, DIVERGED_STATUS), 3
 POLISH_ITERATIONS = 60  # projected-Newton feasibility polish after the optimizer (restore_feasibility)
 SSP_CONSTRAINTS = ("h1 normal force", "h2 friction cone, F_x <= mu F_z", "h2 friction cone, -F_x <= mu F_z",
                    "h3 stance foot in ground", "h4 swing foot clear (>= swing_clearance)", "h5 stance knee", "h6 swing knee")
@@ -599,6 +614,7 @@ class OptimizationResult:
     evaluations: int
     wall_time: float
     worst_constraints: list  # (name, violation) of the most violated
+    status: int = 0  # scipy's status of the last minimize run
 
 
 METHODS = ("SLSQP", "trust-constr")
@@ -681,11 +697,23 @@ def _max_violation(out) -> float:
     return float(max(np.abs(out["eq"]).max(), np.maximum(-out["ineq"], 0.0).max()))
 
 
-def _feasibility_step(eq, ineq, Je, Ji, lower, upper):
-    """The minimum-norm step of the linearised constraints: ``min |d|^2 / 2`` s.t. ``eq + Je d = 0``,
-    ``ineq + Ji d >= 0``, ``lower <= d <= upper`` (a QP, solved by SLSQP: its first iterate is the
-    exact QP step, the objective's Hessian being the identity).  Where the linearisation is
-    inconsistent, SLSQP returns its least-squares compromise."""
+def _linear_violation(eq, ineq, Je, Ji, d) -> float:
+    """Max violation of the linearised constraints after the step ``d``."""
+    return float(max(np.abs(eq + Je @ d).max(), np.maximum(-(ineq + Ji @ d), 0.0).max(initial=0.0)))
+
+
+def _feasibility_steps(eq, ineq, Je, Ji, lower, upper) -> list:
+    """Candidate steps of one restoration iteration in the box ``lower <= d <= upper``.
+
+    First the minimum-norm solution of the linearised constraints, ``min |d|^2 / 2`` s.t.
+    ``eq + Je d = 0``, ``ineq + Ji d >= 0`` (a QP, solved by SLSQP: its first iterate is the
+    exact QP step, the objective's Hessian being the identity): Newton's step, quadratic near a
+    regular feasible point.  Where the linearisation is inconsistent in the box, SLSQP returns a
+    compromise -- often a good step (measured: the rigid cold start, 8 Jacobians to 1e-11), but
+    not always (measured from the rigid optimum on peat: the linearised violation reduced by < 1 %,
+    or d = 0; the restoration stalled at 27-37) -- so the step minimising the linearised *max*
+    violation (:func:`_minimax_step`) is offered too; the caller keeps the better one.
+    """
     from scipy.optimize import Bounds
 
     n = Je.shape[1]
@@ -694,17 +722,41 @@ def _feasibility_step(eq, ineq, Je, Ji, lower, upper):
     res = minimize(lambda d: 0.5 * d @ d, np.clip(np.zeros(n), lower, upper), jac=lambda d: d, method="SLSQP",
                    constraints=constraints, bounds=Bounds(lower, upper),
                    options={"maxiter": 100, "ftol": 1e-15})
-    if res.success or np.abs(res.x).max() > 1e-8 * max(np.abs(upper).max(), 1e-300):
-        return res.x  # (SLSQP's compromise when the linearisation is inconsistent is a useful step)
-    # ... unless it stopped at d ~ 0 (SLSQP: "incompatible constraints"; measured |d| 4e-13, which
-    # ended the restoration at its first iteration -- measured from the rigid 2 m/s gait on peat):
-    # the Gauss-Newton least-squares step on the equalities and the violated inequalities
-    violated = ineq < 0.0
-    A = np.vstack([Je, Ji[violated]])
-    r = np.concatenate([eq, ineq[violated]])
-    d = np.linalg.lstsq(A, -r, rcond=1e-10)[0]
-    scale = min(1.0, *(u / v for u, v in zip(upper, d) if v > u), *(lo / v for lo, v in zip(lower, d) if v < lo))
-    return scale * d  # shortened to the trust box along its own direction
+    d = np.clip(res.x, lower, upper) if np.all(np.isfinite(res.x)) else np.zeros(n)
+    reached = _linear_violation(eq, ineq, Je, Ji, d)
+    if res.success and reached <= CONSISTENT_LINEARISATION * _linear_violation(eq, ineq, Je, Ji, np.zeros(n)):
+        return [d]
+    minimax = _minimax_step(eq, ineq, Je, Ji, lower, upper)
+    if minimax is None or _linear_violation(eq, ineq, Je, Ji, minimax) >= reached:
+        return [d]
+    # (SLSQP's d ~ 0 -- measured |d| 8e-14 from the rigid optimum on peat -- is no candidate)
+    return [d, minimax] if np.abs(d).max() > 1e-8 * np.abs(upper).max() else [minimax]
+
+
+def _minimax_step(eq, ineq, Je, Ji, lower, upper):
+    """``argmin_d max(|eq + Je d|, -(ineq + Ji d))`` in the box (+ a 1e-6 |d|_1 tie-break), the
+    linear programme of a sequential-linear-programming restoration, solved by HiGHS; ``None``
+    if HiGHS fails.
+
+    Inequality rows that cannot reach zero inside the box, and rows satisfied by more than
+    :data:`FAR_INEQUALITY` (measured: a take-off force-rate row of 1e29 when take-off sat at the
+    surface, whose Jacobian HiGHS rejects as a model error), are left out.
+    """
+    from scipy.optimize import linprog
+
+    reach = np.abs(Ji) @ np.maximum(np.abs(lower), np.abs(upper))
+    keep = np.isfinite(ineq) & (ineq < FAR_INEQUALITY) & (ineq - reach < 0.0)
+    ineq, Ji = ineq[keep], Ji[keep]
+    n = Je.shape[1]
+    # variables [d+ (n), d- (n), t]: d = d+ - d-, the max violation t
+    cost = np.concatenate([np.full(2 * n, 1e-6), [1.0]])
+    A = np.vstack([np.hstack([Je, -Je, -np.ones((len(eq), 1))]),
+                   np.hstack([-Je, Je, -np.ones((len(eq), 1))]),
+                   np.hstack([-Ji, Ji, -np.ones((len(ineq), 1))])])
+    b = np.concatenate([-eq, eq, ineq])
+    bounds = [(0.0, max(u, 0.0)) for u in upper] + [(0.0, max(-lo, 0.0)) for lo in lower] + [(0.0, None)]
+    res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method="highs")
+    return res.x[:n] - res.x[n:2 * n] if res.success else None
 
 
 def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None, tolerance: float = 1e-10,
@@ -732,6 +784,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
     out = problem.evaluate(y * S)
     viol = _max_violation(out) if out["ok"] else np.inf
     jac_y, Je, Ji = None, None, None
+    history = [viol]
     for iteration in range(1, max_iterations + 1):
         if progress is not None:
             progress({"iteration": iteration, "stage": "feasibility", "violation": viol, "cot": out["cot"]})
@@ -740,15 +793,20 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
         if jac_y is None or not np.array_equal(jac_y, y):  # after a failed line search: same point
             _, Je, Ji = problem.jacobians(y * S)
             jac_y = y.copy()
-        d = _feasibility_step(out["eq"], out["ineq"], Je * S, Ji * S, np.maximum(lb - y, -radius),
-                              np.full(L.size, radius))
+        candidates = []
+        for d in _feasibility_steps(out["eq"], out["ineq"], Je * S, Ji * S, np.maximum(lb - y, -radius),
+                                    np.full(L.size, radius)):
+            trial = problem.evaluate((y + d) * S)
+            candidates.append((_max_violation(trial) if trial["ok"] else np.inf, len(candidates), d, trial))
+        v_trial, _, d, trial = min(candidates, key=lambda c: c[:2])  # the full step that does best
         t = 1.0
-        while t > 1e-3:
-            trial = problem.evaluate((y + t * d) * S)
-            v_trial = _max_violation(trial) if trial["ok"] else np.inf
+        for k in range(10):  # backtracking t = 1, 1/2, ..., 1/512
+            if k:
+                t = 0.5**k
+                trial = problem.evaluate((y + t * d) * S)
+                v_trial = _max_violation(trial) if trial["ok"] else np.inf
             if v_trial < (1.0 - 1e-4 * t) * viol:
                 break
-            t *= 0.5
         else:
             radius = 0.25 * min(radius, np.abs(d).max())
             if radius < 1e-12:
@@ -763,8 +821,12 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
             if v_doubled < v_trial:
                 t, trial, v_trial = 2.0, doubled, v_doubled
         y, out, viol, progress_ratio = y + t * d, trial, v_trial, v_trial / viol
+        history.append(viol)
         if viol < RESTORE_NOISE_FLOOR * problem.options.step.rtol and progress_ratio > 0.5:
             break  # at the integrator's noise floor Newton no longer converges: stop, don't creep
+        window = history[-1 - RESTORE_STALL_WINDOW:]
+        if len(window) > RESTORE_STALL_WINDOW and viol > (1.0 - RESTORE_STALL_RTOL) * window[0]:
+            break  # stalled (no longer Newton-like): the optimizer takes it from here
         radius = min(2.0 * radius, 10.0) if t >= 1.0 else max(t * np.abs(d).max(), 1e-9)
     return y * S
 
@@ -773,14 +835,40 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     """Solve eq. (24) from ``x0`` with scipy ``minimize`` (trust-constr or SLSQP).
 
     The solver works in scaled variables ``y = x / problem.x_scale``.  ``progress(info)``
-    is called once per iteration with a dict (iteration, cot, violation).
+    is called once per iteration with a dict (iteration, cot, violation).  When SLSQP breaks
+    down early (its LSQ subproblem singular, no descent in its line search, or the divergence
+    stop) and the polish makes its best point feasible, it is restarted from there with the
+    iterations left (measured, heuristic start on peat_silva at 2 m/s: "Singular matrix C in
+    LSQ subproblem" after 2 iterations at CoT 0.92; restarted from the polished point it ran on
+    to 0.185 in 60 iterations).
     """
     opts = problem.options
     if opts.method not in METHODS:
         raise ValueError(f"unknown method {opts.method!r}; valid: {', '.join(METHODS)}")
+    result = _optimize_once(problem, x0, progress, opts.max_iterations, 0)
+    for _ in range(SLSQP_RESTARTS):
+        left = opts.max_iterations - result.iterations
+        if not (opts.method == "SLSQP" and result.success and result.status in SLSQP_BREAKDOWN and left > 0):
+            break
+        if progress is not None:
+            progress({"message": f"SLSQP stopped ({result.message}); restarting from the polished point"})
+        again = _optimize_once(problem, result.x, progress, left, result.iterations)
+        again = dataclasses.replace(again, wall_time=result.wall_time + again.wall_time,
+                                    evaluations=problem.evaluations)
+        if not (again.success and again.cot <= result.cot):
+            return dataclasses.replace(result, iterations=again.iterations, wall_time=again.wall_time,
+                                       evaluations=again.evaluations)
+        result = again
+    return result
+
+
+def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, first_iteration: int):
+    """One scipy ``minimize`` run of :func:`optimize_gait`, its iterations numbered from
+    ``first_iteration + 1``, then the best-iterate choice and the polish."""
+    opts = problem.options
     S = problem.x_scale
     L = problem.layout
-    state = {"jac_x": None, "jac": None, "iteration": 0}
+    state = {"jac_x": None, "jac": None, "iteration": first_iteration}
 
     def jac_at(y):
         if state["jac_x"] is None or not np.array_equal(state["jac_x"], y):
@@ -828,6 +916,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         # ground from which it did not return): stop once it stays far out for a while
         diverged = (best["y"] is not None and len(history) >= DIVERGED_WINDOW
                     and all(v > DIVERGED_VIOLATION for _, v in history[-DIVERGED_WINDOW:]))
+        state["diverged"] = diverged
         return bool(stalled or diverged)
 
     def slsqp_callback(y):
@@ -839,14 +928,14 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
                        NonlinearConstraint(ineq, 0.0, np.inf, jac=lambda y: jac_at(y)[2], hess=BFGS())]
         res = minimize(fun, x0 / S, method="trust-constr", jac=lambda y: jac_at(y)[0], hess=BFGS(),
                        constraints=constraints, bounds=bounds, callback=lambda y, info: callback(y),
-                       options={"maxiter": opts.max_iterations, "gtol": opts.tolerance, "xtol": 1e-10,
+                       options={"maxiter": max_iterations, "gtol": opts.tolerance, "xtol": 1e-10,
                                 "verbose": opts.verbose, **TRUST_CONSTR_OPTIONS})
     else:
         constraints = [{"type": "eq", "fun": eq, "jac": lambda y: jac_at(y)[1]},
                        {"type": "ineq", "fun": ineq, "jac": lambda y: jac_at(y)[2]}]
         res = minimize(fun, x0 / S, method="SLSQP", jac=lambda y: jac_at(y)[0], constraints=constraints,
                        bounds=bounds, callback=slsqp_callback,
-                       options={"maxiter": opts.max_iterations, "ftol": opts.tolerance})
+                       options={"maxiter": max_iterations, "ftol": opts.tolerance})
     x = res.x * S
     viol, worst = violations(problem, x)
     if best["y"] is not None and not (viol <= BEST_VIOLATION and problem.evaluate(x)["cot"] <= best["cot"]):
@@ -861,7 +950,8 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
             viol, worst = violations(problem, x)
     success = viol <= opts.constraint_tolerance and problem.evaluate(x)["ok"]
     return OptimizationResult(success, res.message, x, problem.evaluate(x)["cot"], viol,
-                              state["iteration"], problem.evaluations, time.perf_counter() - t0, worst)
+                              state["iteration"], problem.evaluations, time.perf_counter() - t0, worst,
+                              DIVERGED_STATUS if state.get("diverged") else int(getattr(res, "status", 0)))
 
 
 # ------------------------------------------------------------- orchestration
@@ -965,9 +1055,10 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
           progress=None):
     """The whole pipeline of ``hzd-pin optimize``: ``(problem, OptimizationResult)``.
 
-    Cold start (``init`` None): :func:`initial_decision_vector`, :func:`restore_feasibility`,
-    then, when a stability bound is set, first the most efficient gait without it and then
-    the bound from there (the bound alone from a cold start stalls).  Warm start: the gait
+    Cold start (``init`` None): :func:`initial_decision_vector` (the heuristic gait) and
+    :func:`restore_feasibility` -- on compliant ground the rigid-ground homotopy
+    :func:`_from_rigid` --, then, when a stability bound is set, first the most efficient gait
+    without it and then the bound from there (the bound alone from a cold start stalls).  Warm start: the gait
     file ``init`` (any speed, either ground) through :func:`decision_vector_from_gait`.
     """
     from dataclasses import replace
@@ -992,28 +1083,33 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
             x0 = restore_feasibility(problem, x0, progress=progress, keep_floquet=near)
         return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK)
     if problem.kind == "compliant":
-        # rigid ground first, then continue to the compliant ground from that gait (measured:
-        # the compliant feasibility phase stalls from the heuristic start; from the rigid
-        # optimum it converges in ~16 iterations)
-        from .ground import RigidGround
-
-        if progress is not None:
-            progress({"message": "rigid ground first (homotopy to compliant ground)"})
-        rigid, rigid_result = solve(robot, RigidGround("rigid", ground.mu), speed, replace(options, max_floquet=None),
-                                    progress=progress)
-        if rigid_result.success:
-            L = rigid.layout
-            x_r = rigid_result.x
-            x0 = _convert(problem, x_r[L.alpha_ssp].reshape(4, 7), x_r[L.alpha_flight].reshape(4, 7), x_r[L.z_ssp],
-                          x_r[L.z_flight], x_r[L.t_ssp], x_r[L.t_flight], *rigid.normalisation(x_r))
-            if progress is not None:
-                progress({"message": "compliant ground from the rigid gait: restoring feasibility first"})
-            # the rigid optimum is far from feasible on peat (measured: violation ~3e2); SLSQP from
-            # there diverges (CoT 6e8), from the restored point it converges (77 iterations, CoT 0.191)
-            x0 = restore_feasibility(problem, x0, progress=progress)
-            return problem, _bounded_after_free(problem, x0, progress)
-    x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
+        # rigid ground first, then continue to the compliant ground from that gait (measured at
+        # 2 m/s on peat: the restoration from the heuristic stalls at violation 0.86 after 25
+        # Jacobians; from the rigid optimum it reaches 1e-7 in 7)
+        x0 = _from_rigid(robot, ground, problem, options, progress)
+    else:
+        x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
     return problem, _bounded_after_free(problem, x0, progress)
+
+
+def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOptions, progress=None) -> np.ndarray:
+    """Cold-start homotopy: the most efficient rigid-ground gait of the same speed, converted to
+    ``problem``'s compliant ground (:func:`_convert`) and restored to feasibility there."""
+    from dataclasses import replace
+
+    from .ground import RigidGround
+
+    if progress is not None:
+        progress({"message": "rigid ground first (homotopy to compliant ground)"})
+    rigid, rigid_result = solve(robot, RigidGround("rigid", ground.mu), problem.speed,
+                                replace(options, max_floquet=None), progress=progress)
+    L = rigid.layout
+    x_r = rigid_result.x
+    x0 = _convert(problem, x_r[L.alpha_ssp].reshape(4, 7), x_r[L.alpha_flight].reshape(4, 7), x_r[L.z_ssp],
+                  x_r[L.z_flight], x_r[L.t_ssp], x_r[L.t_flight], *rigid.normalisation(x_r))
+    if progress is not None:
+        progress({"message": "compliant ground from the rigid gait: restoring feasibility first"})
+    return restore_feasibility(problem, x0, progress=progress)
 
 
 def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = -np.inf) -> OptimizationResult:
@@ -1034,5 +1130,9 @@ def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = 
         if first.success:
             x0 = first.x
         if progress is not None:
-            progress({"message": f"stage 2: with max |Lambda| <= {bound}"})
+            progress({"message": f"stage 2: with max |Lambda| <= {bound} (restoring it first)"})
+        # SLSQP started outside the bound diverged (measured, cold compliant start at 2 m/s: stage 1
+        # ended at CoT 0.193 with the bound violated by 14 (scaled), stage 2's iterates reached
+        # violation 1e8 within 10 iterations); the restoration with h_Lambda lands inside it
+        x0 = restore_feasibility(problem, x0, progress=progress, keep_floquet=True)
     return optimize_gait(problem, x0, progress=progress)

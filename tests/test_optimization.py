@@ -79,6 +79,32 @@ def test_feasibility_restoration_reduces_the_violation(robot):
     assert after < 0.1 * before
 
 
+def test_feasibility_step_is_the_minimum_norm_newton_step_where_the_linearisation_is_consistent():
+    from hzd_pin.optimization import _feasibility_steps
+
+    # d0 + d1 = 2 (one equality), d0 >= 0 (inactive): the minimum-norm solution is (1, 1), alone
+    (d,) = _feasibility_steps(np.array([-2.0]), np.array([1.0]), np.array([[1.0, 1.0]]), np.array([[1.0, 0.0]]),
+                              np.full(2, -10.0), np.full(2, 10.0))
+    np.testing.assert_allclose(d, [1.0, 1.0], atol=1e-8)
+
+
+def test_minimax_step_minimises_the_max_violation_where_the_linearisation_is_inconsistent():
+    """d0 = 0, d0 = 0, d0 = 3: least squares gives d0 = 1 (max violation 2), the minimax LP 1.5
+    (the max scaled violation is what the restoration's line search judges)."""
+    from hzd_pin.optimization import _feasibility_steps, _linear_violation, _minimax_step
+
+    eq, Je = np.array([0.0, 0.0, -3.0]), np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    ineq, Ji = np.array([-0.5, 1e30]), np.array([[0.0, 1.0], [1e31, 1.0]])  # d1 >= 0.5; a far row
+    d = _minimax_step(eq, ineq, Je, Ji, np.full(2, -10.0), np.full(2, 10.0))
+    assert abs(d[0] - 1.5) < 1e-9 and abs(_linear_violation(eq, ineq, Je, Ji, d) - 1.5) < 1e-9
+    # the restoration is offered it, unless the QP's compromise is as good
+    steps = _feasibility_steps(eq, ineq, Je, Ji, np.full(2, -10.0), np.full(2, 10.0))
+    assert min(_linear_violation(eq, ineq, Je, Ji, s) for s in steps) < 1.5 + 1e-9
+    # inside a box that cannot reach the compromise, the best point of the box
+    d = _minimax_step(eq, ineq, Je, Ji, np.full(2, -1.0), np.full(2, 1.0))
+    assert abs(d[0] - 1.0) < 1e-9 and abs(_linear_violation(eq, ineq, Je, Ji, d) - 2.0) < 1e-9
+
+
 def test_bad_speed(robot):
     with pytest.raises(ValueError, match="speed must be in"):
         GaitProblem(robot, load_ground("rigid"), 12.0)
