@@ -614,7 +614,7 @@ class OptimizationResult:
     evaluations: int
     wall_time: float
     worst_constraints: list  # (name, violation) of the most violated
-    status: int = 0  # scipy's status of the last minimize run
+    status: int = 0  # scipy's status of the run whose point this is; DIVERGED_STATUS: our divergence stop
 
 
 METHODS = ("SLSQP", "trust-constr")
@@ -726,11 +726,13 @@ def _feasibility_steps(eq, ineq, Je, Ji, lower, upper) -> list:
     reached = _linear_violation(eq, ineq, Je, Ji, d)
     if res.success and reached <= CONSISTENT_LINEARISATION * _linear_violation(eq, ineq, Je, Ji, np.zeros(n)):
         return [d]
+    # SLSQP's d ~ 0 (measured |d| 8e-14 from the rigid optimum on peat) is no candidate: the
+    # line search would spend 10 simulations at the same point and shrink the trust region to nothing
+    steps = [d] if np.abs(d).max() > 1e-8 * np.abs(upper).max() else []
     minimax = _minimax_step(eq, ineq, Je, Ji, lower, upper)
-    if minimax is None or _linear_violation(eq, ineq, Je, Ji, minimax) >= reached:
-        return [d]
-    # (SLSQP's d ~ 0 -- measured |d| 8e-14 from the rigid optimum on peat -- is no candidate)
-    return [d, minimax] if np.abs(d).max() > 1e-8 * np.abs(upper).max() else [minimax]
+    if minimax is not None and _linear_violation(eq, ineq, Je, Ji, minimax) < reached:
+        steps.append(minimax)
+    return steps
 
 
 def _minimax_step(eq, ineq, Je, Ji, lower, upper):
@@ -738,7 +740,7 @@ def _minimax_step(eq, ineq, Je, Ji, lower, upper):
     linear programme of a sequential-linear-programming restoration, solved by HiGHS; ``None``
     if HiGHS fails.
 
-    Inequality rows that cannot reach zero inside the box, and rows satisfied by more than
+    Inequality rows that stay satisfied anywhere in the box, and rows satisfied by more than
     :data:`FAR_INEQUALITY` (measured: a take-off force-rate row of 1e29 when take-off sat at the
     surface, whose Jacobian HiGHS rejects as a model error), are left out.
     """
@@ -754,13 +756,14 @@ def _minimax_step(eq, ineq, Je, Ji, lower, upper):
                    np.hstack([-Je, Je, -np.ones((len(eq), 1))]),
                    np.hstack([-Ji, Ji, -np.ones((len(ineq), 1))])])
     b = np.concatenate([-eq, eq, ineq])
-    bounds = [(0.0, max(u, 0.0)) for u in upper] + [(0.0, max(-lo, 0.0)) for lo in lower] + [(0.0, None)]
+    bounds = ([(max(lo, 0.0), max(u, 0.0)) for lo, u in zip(lower, upper)]
+              + [(max(-u, 0.0), max(-lo, 0.0)) for lo, u in zip(lower, upper)] + [(0.0, None)])
     res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method="highs")
-    return res.x[:n] - res.x[n:2 * n] if res.success else None
+    return np.clip(res.x[:n] - res.x[n:2 * n], lower, upper) if res.success else None
 
 
 def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, progress=None, tolerance: float = 1e-10,
-                        keep_floquet: bool = False):
+                        keep_floquet: bool = False, stall_stop: bool = True):
     """Projected (Gauss-)Newton on the constraints ``g = 0, h >= 0`` in scaled variables: each
     iteration takes the minimum-norm step of the linearised constraints (equalities and *all*
     inequalities, so an inactive one is not driven across zero by the step) inside a trust
@@ -793,11 +796,13 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
         if jac_y is None or not np.array_equal(jac_y, y):  # after a failed line search: same point
             _, Je, Ji = problem.jacobians(y * S)
             jac_y = y.copy()
-        candidates = []
+        candidates = []  # (violation after the full step, order, step, evaluation)
         for d in _feasibility_steps(out["eq"], out["ineq"], Je * S, Ji * S, np.maximum(lb - y, -radius),
                                     np.full(L.size, radius)):
             trial = problem.evaluate((y + d) * S)
             candidates.append((_max_violation(trial) if trial["ok"] else np.inf, len(candidates), d, trial))
+        if not candidates:
+            break  # no step of the linearisation reduces the violation
         v_trial, _, d, trial = min(candidates, key=lambda c: c[:2])  # the full step that does best
         t = 1.0
         for k in range(10):  # backtracking t = 1, 1/2, ..., 1/512
@@ -825,7 +830,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
         if viol < RESTORE_NOISE_FLOOR * problem.options.step.rtol and progress_ratio > 0.5:
             break  # at the integrator's noise floor Newton no longer converges: stop, don't creep
         window = history[-1 - RESTORE_STALL_WINDOW:]
-        if len(window) > RESTORE_STALL_WINDOW and viol > (1.0 - RESTORE_STALL_RTOL) * window[0]:
+        if stall_stop and len(window) > RESTORE_STALL_WINDOW and viol > (1.0 - RESTORE_STALL_RTOL) * window[0]:
             break  # stalled (no longer Newton-like): the optimizer takes it from here
         radius = min(2.0 * radius, 10.0) if t >= 1.0 else max(t * np.abs(d).max(), 1e-9)
     return y * S
@@ -839,8 +844,8 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     down early (its LSQ subproblem singular, no descent in its line search, or the divergence
     stop) and the polish makes its best point feasible, it is restarted from there with the
     iterations left (measured, heuristic start on peat_silva at 2 m/s: "Singular matrix C in
-    LSQ subproblem" after 2 iterations at CoT 0.92; restarted from the polished point it ran on
-    to 0.185 in 60 iterations).
+    LSQ subproblem" after 2 iterations at CoT 0.92; run again by hand from the polished point it
+    went on to 0.185 in 60 iterations).
     """
     opts = problem.options
     if opts.method not in METHODS:
@@ -858,7 +863,10 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         if not (again.success and again.cot <= result.cot):
             return dataclasses.replace(result, iterations=again.iterations, wall_time=again.wall_time,
                                        evaluations=again.evaluations)
+        improved = again.cot < (1.0 - opts.stall_rtol) * result.cot
         result = again
+        if not improved:
+            break  # (status 8 is also SLSQP's exit at a noise-limited optimum: no more restarts)
     return result
 
 
@@ -944,7 +952,8 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
     if viol > opts.constraint_tolerance and problem.evaluate(x)["ok"]:
         # the quasi-Newton SQP leaves small violations; a projected-Newton polish removes them
         # (it moves the point along the constraint manifold only as far as needed)
-        polished = restore_feasibility(problem, x, max_iterations=POLISH_ITERATIONS, keep_floquet=True)
+        polished = restore_feasibility(problem, x, max_iterations=POLISH_ITERATIONS, keep_floquet=True,
+                                       stall_stop=False)  # nothing follows the polish
         if violations(problem, polished)[0] < viol:
             x = polished
             viol, worst = violations(problem, x)
@@ -1103,6 +1112,11 @@ def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOption
         progress({"message": "rigid ground first (homotopy to compliant ground)"})
     rigid, rigid_result = solve(robot, RigidGround("rigid", ground.mu), problem.speed,
                                 replace(options, max_floquet=None), progress=progress)
+    if not rigid_result.success:
+        if progress is not None:
+            progress({"message": "the rigid gait did not converge: restoring the heuristic gait on the compliant "
+                                 "ground instead"})
+        return restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
     L = rigid.layout
     x_r = rigid_result.x
     x0 = _convert(problem, x_r[L.alpha_ssp].reshape(4, 7), x_r[L.alpha_flight].reshape(4, 7), x_r[L.z_ssp],
@@ -1113,8 +1127,9 @@ def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOption
 
 
 def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = -np.inf) -> OptimizationResult:
-    """Stage 1, the most efficient gait without the stability bound, then stage 2 with it (the
-    bound alone from a cold start stalls).  Stage 1 is skipped when ``x0`` is within ``slack``
+    """Stage 1, the most efficient gait without the stability bound, then the bound restored
+    (:func:`restore_feasibility` with the h_Lambda row) and stage 2 with it (the bound alone from
+    a cold start stalls).  Stage 1 is skipped when ``x0`` is within ``slack``
     of the bound (a warm start from a neighbouring stable gait); the default always runs it."""
     from dataclasses import replace
 

@@ -103,6 +103,44 @@ def test_minimax_step_minimises_the_max_violation_where_the_linearisation_is_inc
     # inside a box that cannot reach the compromise, the best point of the box
     d = _minimax_step(eq, ineq, Je, Ji, np.full(2, -1.0), np.full(2, 1.0))
     assert abs(d[0] - 1.0) < 1e-9 and abs(_linear_violation(eq, ineq, Je, Ji, d) - 2.0) < 1e-9
+    # ... also a box that does not contain d = 0
+    d = _minimax_step(eq, ineq, Je, Ji, np.array([2.0, 0.0]), np.full(2, 10.0))
+    assert abs(d[0] - 2.0) < 1e-9 and d[1] >= 0.0
+
+
+def test_slsqp_is_restarted_after_a_breakdown_with_the_iterations_left(robot, monkeypatch):
+    """optimize_gait's restart bookkeeping, with scipy's runs replaced by a script: a breakdown
+    (status 6, singular LSQ subproblem) after 2 iterations is restarted from the polished point
+    with 58 iterations left; the restart's better point is returned with the total count; a
+    restart that ends worse is dropped."""
+    import hzd_pin.optimization as opt
+
+    runs = []
+
+    def scripted(cots, statuses, iterations):
+        def fake(problem, x0, progress, max_iterations, first_iteration):
+            k = len(runs)
+            runs.append((np.array(x0, float), max_iterations, first_iteration))
+            return opt.OptimizationResult(True, "scripted", np.full(3, float(k + 1)), cots[k], 0.0,
+                                          first_iteration + iterations[k], 0, 1.0, [], statuses[k])
+        return fake
+
+    problem = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(max_iterations=60))
+    monkeypatch.setattr(opt, "_optimize_once", scripted([0.9, 0.2], [6, 0], [2, 30]))
+    result = opt.optimize_gait(problem, np.zeros(3))
+    assert [(m, f) for _, m, f in runs] == [(60, 0), (58, 2)]
+    np.testing.assert_array_equal(runs[1][0], np.full(3, 1.0))  # from the first run's point
+    assert result.cot == 0.2 and result.iterations == 32 and result.wall_time == 2.0
+
+    runs.clear()
+    monkeypatch.setattr(opt, "_optimize_once", scripted([0.5, 0.7], [-1, 0], [10, 5]))  # divergence stop
+    result = opt.optimize_gait(problem, np.zeros(3))
+    assert len(runs) == 2 and result.cot == 0.5 and result.iterations == 15
+    np.testing.assert_array_equal(result.x, np.full(3, 1.0))
+
+    runs.clear()
+    monkeypatch.setattr(opt, "_optimize_once", scripted([0.5], [9], [60]))  # iteration limit: no restart
+    assert opt.optimize_gait(problem, np.zeros(3)).cot == 0.5 and len(runs) == 1
 
 
 def test_bad_speed(robot):
