@@ -587,12 +587,12 @@ class GaitProblem:
 
 _CAN_FORK = "fork" in multiprocessing.get_all_start_methods()
 
+_FORK_TASK = None  # (problem, x, base evaluation) of the Jacobian in progress, for the forked children
+
 
 def available_cores() -> int:
     """The cores this process may run on (its CPU affinity where the OS has one)."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-_FORK_TASK = None  # (problem, x, base evaluation) of the Jacobian in progress, for the forked children
 
 
 def _columns_in_fork(indices) -> dict:
@@ -694,6 +694,9 @@ def initial_decision_vector(problem: GaitProblem, guess=None) -> np.ndarray:
 
 
 def _max_violation(out) -> float:
+    """Max scaled violation of an evaluation; inf where the step failed (infeasible, not a crash)."""
+    if not out["ok"]:
+        return np.inf
     return float(max(np.abs(out["eq"]).max(), np.maximum(-out["ineq"], 0.0).max()))
 
 
@@ -767,8 +770,9 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
     """Projected (Gauss-)Newton on the constraints ``g = 0, h >= 0`` in scaled variables: each
     iteration takes the minimum-norm step of the linearised constraints (equalities and *all*
     inequalities, so an inactive one is not driven across zero by the step) inside a trust
-    region, with a backtracking line search on the max scaled violation.  Converges
-    quadratically near a regular feasible point.  The cold-start phase before the optimizer
+    region -- where that linearisation is inconsistent, also the minimax step, keeping the one
+    that does better (:func:`_feasibility_steps`) -- with a backtracking line search on the max
+    scaled violation.  Converges quadratically near a regular feasible point.  The cold-start phase before the optimizer
     and its final polish.  ``max_iterations`` counts Jacobian evaluations.  ``keep_floquet``: the
     stability bound h_Lambda is one of the constraints (the polish of an optimized point, which
     is near it); else it is left out.  Returns the restored x."""
@@ -785,7 +789,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
     y = np.maximum(x0 / S, lb + 1e-9)
     radius = 1.0
     out = problem.evaluate(y * S)
-    viol = _max_violation(out) if out["ok"] else np.inf
+    viol = _max_violation(out)
     jac_y, Je, Ji = None, None, None
     history = [viol]
     for iteration in range(1, max_iterations + 1):
@@ -800,7 +804,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
         for d in _feasibility_steps(out["eq"], out["ineq"], Je * S, Ji * S, np.maximum(lb - y, -radius),
                                     np.full(L.size, radius)):
             trial = problem.evaluate((y + d) * S)
-            candidates.append((_max_violation(trial) if trial["ok"] else np.inf, len(candidates), d, trial))
+            candidates.append((_max_violation(trial), len(candidates), d, trial))
         if not candidates:
             break  # no step of the linearisation reduces the violation
         v_trial, _, d, trial = min(candidates, key=lambda c: c[:2])  # the full step that does best
@@ -809,7 +813,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
             if k:
                 t = 0.5**k
                 trial = problem.evaluate((y + t * d) * S)
-                v_trial = _max_violation(trial) if trial["ok"] else np.inf
+                v_trial = _max_violation(trial)
             if v_trial < (1.0 - 1e-4 * t) * viol:
                 break
         else:
@@ -822,7 +826,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
             # (measured: h_Lambda near its bound, each full Newton step halved it -- 23 iterations
             # from 1e-2 to 1e-7), 2 d lands on it; kept only if better
             doubled = problem.evaluate((y + 2.0 * d) * S)
-            v_doubled = _max_violation(doubled) if doubled["ok"] else np.inf
+            v_doubled = _max_violation(doubled)
             if v_doubled < v_trial:
                 t, trial, v_trial = 2.0, doubled, v_doubled
         y, out, viol, progress_ratio = y + t * d, trial, v_trial, v_trial / viol
@@ -858,8 +862,7 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
         if progress is not None:
             progress({"message": f"SLSQP stopped ({result.message}); restarting from the polished point"})
         again = _optimize_once(problem, result.x, progress, left, result.iterations)
-        again = dataclasses.replace(again, wall_time=result.wall_time + again.wall_time,
-                                    evaluations=problem.evaluations)
+        again = dataclasses.replace(again, wall_time=result.wall_time + again.wall_time)
         if not (again.success and again.cot <= result.cot):
             return dataclasses.replace(result, iterations=again.iterations, wall_time=again.wall_time,
                                        evaluations=again.evaluations)
@@ -902,7 +905,7 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
         state["iteration"] += 1
         y = args[0]
         out = problem.evaluate(y * S)
-        viol = _max_violation(out) if out["ok"] else np.inf
+        viol = _max_violation(out)
         if progress is not None:
             progress({"iteration": state["iteration"], "cot": out["cot"], "violation": viol,
                       "time": time.perf_counter() - t0})
@@ -1005,7 +1008,7 @@ def _file_violation(problem: GaitProblem, run: HybridRunner, x, z_star, step=Non
     x_file = problem.layout.pack(x[L.alpha_ssp], x[L.alpha_flight], z_star, step.z_flight_plus, step.t_ssp,
                                  step.t_flight)
     out = problem.evaluate(x_file)
-    return _max_violation(out) if out["ok"] else np.inf
+    return _max_violation(out)
 
 
 def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | None = None):
@@ -1067,8 +1070,9 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
     Cold start (``init`` None): :func:`initial_decision_vector` (the heuristic gait) and
     :func:`restore_feasibility` -- on compliant ground the rigid-ground homotopy
     :func:`_from_rigid` --, then, when a stability bound is set, first the most efficient gait
-    without it and then the bound from there (the bound alone from a cold start stalls).  Warm start: the gait
-    file ``init`` (any speed, either ground) through :func:`decision_vector_from_gait`.
+    without it and then the bound from there (the bound alone from a cold start stalls).  Warm
+    start: the gait file ``init`` (any speed, either ground) through
+    :func:`decision_vector_from_gait`.
     """
     from dataclasses import replace
 
@@ -1094,7 +1098,7 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
     if problem.kind == "compliant":
         # rigid ground first, then continue to the compliant ground from that gait (measured at
         # 2 m/s on peat: the restoration from the heuristic stalls at violation 0.86 after 25
-        # Jacobians; from the rigid optimum it reaches 1e-7 in 7)
+        # Jacobians; from the rigid optimum it reaches 3e-8 in 9)
         x0 = _from_rigid(robot, ground, problem, options, progress)
     else:
         x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)

@@ -654,7 +654,8 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
 
     ``executor``: any ``concurrent.futures.Executor`` (e.g. ``dask.distributed.Client(...).
     get_executor()``); default a local process pool of ``workers`` single-threaded processes.
-    Every finished point is on disk before the next is submitted; the table is rewritten after each.  Ctrl-C stops the run keeping the finished points.
+    Every finished point is on disk before the next is submitted; the table is rewritten after
+    each.  Ctrl-C stops the run keeping the finished points.
     """
     from tqdm import tqdm
 
