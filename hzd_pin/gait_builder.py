@@ -50,8 +50,9 @@ def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = 
     idx, sign = robot.qb_index(1), robot.qb_sign(1)
     times, w = gauss_legendre_nodes(duration, panels, points)
     P = np.empty((len(times), 4))
-    for k, t in enumerate(times):
-        fs = phase.full_state(sol(t)[:phase.dim], exact=exact)
+    states = sol(times)[:phase.dim].T  # one call: the dense output per node cost 15 us each
+    for k, z in enumerate(states):
+        fs = phase.full_state(z, exact=exact)
         P[k] = fs.tau * sign * fs.v[idx]
     return float(w @ np.maximum(P, 0.0).sum(axis=1)), float(w @ np.minimum(P, 0.0).sum(axis=1))
 

@@ -98,9 +98,13 @@ class PostureMap:
 
     def terms(self, s: float, rows) -> list:
         """Selected fields as plain floats (see :data:`STANCE_TERMS` etc.)."""
-        return _flatten(self(s))[rows].tolist()
+        return self.flat(s)[rows].tolist()
 
     def __call__(self, s: float) -> Posture:
+        return _unflatten(s, self.flat(s))
+
+    def flat(self, s: float) -> np.ndarray:
+        """The fields of :class:`Posture` at ``s`` (all but ``s``) as one flat (37,) vector."""
         model, data = self._model, self._data
         p = np.power(s, self._k)  # [1, s, ..., s^M]
         q, dq, ddq = self._C @ p, self._C1 @ p[:-1], self._C2 @ p[:-2]
@@ -116,7 +120,7 @@ class PostureMap:
         pin.computeCentroidalMapTimeVariation(model, data, q, dq)
         row, drow = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
         # dq, ddq vanish on the root columns, so the products only see the joints
-        return Posture(s, q, dq, ddq, *feet, row[2], drow[2], row @ dq, drow @ dq + row @ ddq)
+        return np.concatenate([q, dq, ddq, *feet, [row[2], drow[2], row @ dq, drow @ dq + row @ ddq]])
 
 
 TABLE_DOMAIN = (-0.25, 1.25)  # phases of perturbed steps stay in here; beyond it the exact map is used
@@ -132,8 +136,9 @@ class PostureTable:
 
     Every field of :class:`Posture` is an analytic function of ``s`` (the Bézier posture
     composed with the multibody kinematics), so its Chebyshev interpolant converges
-    geometrically.  The table samples the exact map at Chebyshev points of ``domain``,
-    doubling the number of points until the trailing coefficients of every field fall
+    geometrically.  The table samples the exact map at Chebyshev-Lobatto points
+    ``cos(pi j / n)`` of ``domain`` -- nested under doubling, so a doubling evaluates only the
+    new points -- doubling ``n`` until the trailing coefficients of every field fall
     below ``tol`` times the field's scale, and then evaluates all fields with one
     matrix-vector product -- several times faster than a Pinocchio pass, which is what the
     integrators spend their time on.  Outside ``domain`` it falls back to the exact map.
@@ -154,22 +159,34 @@ class PostureTable:
         self._center = 0.5 * (self.domain[0] + self.domain[1])
         self._half = 0.5 * (self.domain[1] - self.domain[0])
         n = TABLE_START_NODES
+        rows = self._sample(np.arange(n + 1), n)
         while True:
-            coeffs, converged = self._fit(n, tol)
+            coeffs, converged = self._fit(rows, tol)
             if converged or 2 * n > TABLE_MAX_NODES:
                 break
-            n *= 2
-        self.nodes = n
+            refined = np.empty((2 * n + 1, rows.shape[1]))
+            refined[::2] = rows  # the points of n are the even points of 2 n
+            refined[1::2] = self._sample(np.arange(1, 2 * n, 2), 2 * n)
+            rows, n = refined, 2 * n
+        self.nodes = n + 1
         self.converged = converged
-        self._coeffs = coeffs  # (n_rows, n)
-        self._k = np.arange(n, dtype=float)
+        self._coeffs = coeffs  # (n_rows, n + 1)
+        self._k = np.arange(n + 1, dtype=float)
 
-    def _fit(self, n: int, tol: float):
-        angles = np.pi * (np.arange(n) + 0.5) / n  # Chebyshev points of the first kind
-        rows = np.array([_flatten(self.exact(self._center + self._half * np.cos(a))) for a in angles])
-        T = np.cos(np.outer(angles, np.arange(n)))  # T_k(u_j)
-        coeffs = (2.0 / n) * (rows.T @ T)
-        coeffs[:, 0] *= 0.5
+    def _sample(self, j, n: int) -> np.ndarray:
+        """The flattened exact map at the Lobatto points ``j`` of ``n``, (len(j), n_rows)."""
+        return np.array([self.exact.flat(self._center + self._half * np.cos(np.pi * k / n)) for k in j])
+
+    @staticmethod
+    def _fit(rows, tol: float):
+        """Chebyshev coefficients of the values ``rows`` at the n + 1 Lobatto points (a DCT-I)."""
+        n = rows.shape[0] - 1
+        weights = np.ones(n + 1)
+        weights[[0, -1]] = 0.5
+        j = np.arange(n + 1)
+        T = np.cos(np.pi * np.outer(j, j) / n)  # T_k(u_j), symmetric
+        coeffs = (2.0 / n) * ((rows * weights[:, None]).T @ T)
+        coeffs[:, [0, -1]] *= 0.5
         scale = np.maximum(np.abs(coeffs).max(axis=1), TABLE_FLOOR)
         tail = np.abs(coeffs[:, -TABLE_TAIL:]).max(axis=1)
         return coeffs, bool(np.all(tail <= tol * scale))

@@ -161,6 +161,7 @@ class Multibody:
         self.root = root
         self.first_joint = 1 + self.ROOT_JOINTS[root]  # index of the first URDF joint
         self._data = self.model.createData()
+        self._lower = np.tril_indices(self.model.nv, -1)  # strictly lower triangle (CRBA fills the upper)
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -182,8 +183,10 @@ class Multibody:
     # ------------------------------------------------------------- dynamics
     def mass_matrix(self, q) -> np.ndarray:
         """M(q), (nv, nv), by CRBA (symmetrised: Pinocchio fills the upper triangle)."""
-        M = pin.crba(self.model, self._data, np.asarray(q, float))
-        return np.triu(M) + np.triu(M, 1).T
+        M = pin.crba(self.model, self._data, np.asarray(q, float)).copy()
+        lower = self._lower
+        M[lower] = M.T[lower]  # 4x faster than triu(M) + triu(M, 1).T, which dominated this call
+        return M
 
     def nonlinear_effects(self, q, v) -> np.ndarray:
         """h(q, v) = C(q, v) v + g(q), (nv,), by RNEA with zero acceleration."""

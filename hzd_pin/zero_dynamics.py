@@ -74,6 +74,18 @@ def _force_guard(deformation, law) -> float:
 TAKEOFF_GUARDS = {ExponentialNormal: _penetration_guard, HertzNormal: _penetration_guard, SilvaNormal: _force_guard}
 
 
+def _solve3(A, b) -> np.ndarray:
+    """``A^-1 b`` for a 3 x 3 ``A`` by Cramer's rule -- the root block of the mass matrix (SPD,
+    well conditioned); 1.5 us against np.linalg.solve's 9 us, called at every quadrature node."""
+    (a, b_, c), (d, e, f), (g, h, i) = A.tolist()
+    r0, r1, r2 = b.tolist()
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co0 + b_ * co1 + c * co2
+    return np.array([r0 * co0 + b_ * (f * r2 - r1 * i) + c * (r1 * h - e * r2),
+                     a * (r1 * i - f * r2) + r0 * co1 + c * (d * r2 - r1 * g),
+                     a * (e * r2 - r1 * h) + b_ * (r1 * g - d * r2) + r0 * co2]) / det
+
+
 class _Phase:
     """Shared by both phases: posture map, pitch rate and lift to the full state."""
 
@@ -134,9 +146,8 @@ class _Phase:
         gen = -h.copy()
         if force is not None:
             gen += robot.foot_jacobian(q, self.stance_foot).T @ force
-        u_rows = np.arange(3)
-        a[u_rows] = np.linalg.solve(M[np.ix_(u_rows, u_rows)], gen[u_rows] - M[u_rows] @ a)
-        tau = self._sign * (M @ a - gen)[self._index]
+        a[:3] = _solve3(M[:3, :3], gen[:3] - M[:3] @ a)  # the unactuated root rows (a[:3] was 0)
+        tau = self._sign * (M[self._index] @ a - gen[self._index])
         return FullState(q, v, a, tau, np.zeros(2) if force is None else np.asarray(force, float))
 
 

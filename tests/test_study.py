@@ -120,6 +120,39 @@ def test_resume_checks_points_recorded_without_a_check(killed_and_resumed, tmp_p
     assert {r["key"]: r["check_passed"] for r in _table(out)}["rigid_L0.9_v2.020"] == "True"
 
 
+def test_dominance_pass_replaces_a_dominated_point_once(tmp_path):
+    """End to end: a study at 2 m/s with the bounds 1.0 and 0.9 (both warm from the bundled gaits),
+    the 1.0 point's record made dominated (its CoT raised above the 0.9 point's); the re-run with
+    the dominance pass re-optimizes it from the 0.9 gait, keeps the better gait with the old CoT
+    on record, and a further re-run tries nothing again."""
+    params = StudyParameters(grounds=("rigid",), speeds=(2.0,), max_floquet=(1.0, 0.9), max_iterations=5,
+                             chain_length=1, cold_fallback=False)
+    out = tmp_path / "study"
+    run_study(params, out, workers=2, progress=False)
+    path = out / "points" / "rigid_L1_v2.000.json"
+    record = json.loads(path.read_text())
+    donor = json.loads((out / "points" / "rigid_L0.9_v2.000.json").read_text())
+    assert record["status"] == donor["status"] == "converged"
+    inflated = 2.0 * max(record["cost_of_transport"], donor["cost_of_transport"])
+    path.write_text(json.dumps({**record, "cost_of_transport": inflated}))
+
+    run_study(params, out, workers=1, progress=False, dominance=True)
+    new = json.loads(path.read_text())
+    assert new["replaced_cost_of_transport"] == inflated and "dominance_try" not in new
+    assert new["status"] == "converged" and new["check_passed"] is True
+    assert new["start"] == "dominance from rigid_L0.9_v2.000"
+    assert new["cost_of_transport"] < inflated and new["max_abs_floquet"] <= 1.0
+    gait = json.loads((out / new["gait_file"]).read_text())
+    assert gait["cost_of_transport"] == pytest.approx(new["cost_of_transport"], rel=1e-12)
+    row = {r["key"]: r for r in _table(out)}["rigid_L1_v2.000"]
+    assert float(row["cost_of_transport"]) == new["cost_of_transport"]
+
+    data = path.read_bytes()
+    t0 = time.perf_counter()
+    run_study(params, out, workers=1, progress=False, dominance=True)
+    assert path.read_bytes() == data and time.perf_counter() - t0 < 30.0  # tried once: nothing again
+
+
 def test_another_study_in_the_same_folder_is_refused(killed_and_resumed):
     with pytest.raises(StudyError, match="holds another study"):
         run_study(StudyParameters(grounds=("rigid",), speeds=(2.5,)), killed_and_resumed[0], progress=False)

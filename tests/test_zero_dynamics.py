@@ -246,3 +246,15 @@ def test_relabel_is_an_involution(robot):
     q3, v3 = relabel(robot, q2, v2)
     np.testing.assert_array_equal(q3, q)
     np.testing.assert_array_equal(v3, v)
+
+
+def test_solve3_is_a_linear_solve():
+    """The full-order lift's 3 x 3 solve (Cramer's rule) against LAPACK, on SPD and general matrices."""
+    from hzd_pin.zero_dynamics import _solve3
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        A = rng.normal(size=(3, 3))
+        for M in (A, A @ A.T + 0.1 * np.eye(3)):
+            b = rng.normal(size=3)
+            np.testing.assert_allclose(_solve3(M, b), np.linalg.solve(M, b), rtol=1e-9, atol=1e-9)
