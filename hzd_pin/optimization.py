@@ -51,7 +51,7 @@ from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
 from .floquet import floquet_multipliers, monodromy_from_pieces
 from .gait_builder import phase_work
-from .posture import SWING_TERMS, PostureCache
+from .posture import STANCE_TERMS, SWING_TERMS, PostureCache
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
 from .step import HybridRunner, StepOptions
@@ -304,7 +304,7 @@ class GaitProblem:
             n = phase.dim
             phi = sol.y[n:, -1].reshape(n, n) if variational else None
             times = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
-            values = np.array([self._path_constraints(run, which, z) for z in sol.sol(times).T[:, :n]])
+            values = self._path_constraints(run, which, sol.sol(times)[:n])
             samples = self._cell_minima(which, values)
             positive, negative = phase_work(run, phase, sol.sol, duration, WORK_PANELS, WORK_POINTS, exact=False)
             return Segment(True, "ok", sol.y[:n, -1], samples, positive, negative, sol, phi)
@@ -328,31 +328,39 @@ class GaitProblem:
         cells = [refined[c * CELL_POINTS:(c + 1) * CELL_POINTS + 1].min(axis=0) for c in range(CONSTRAINT_CELLS)]
         return (np.array(cells) - self._backoff[which]).ravel()
 
-    def _path_constraints(self, run: HybridRunner, which: str, z) -> list:
-        """h at one sample, scaled to O(1), feasible when >= 0 (eqs. 21-22)."""
+    def _path_constraints(self, run: HybridRunner, which: str, Z) -> np.ndarray:
+        """h at the states ``Z`` (n, N) of one phase, scaled to O(1), feasible when >= 0
+        (eqs. 21-22); (N, rows).  The contact force is per sample (the stance laws' scalar
+        code), the posture terms and q_b at all samples in one product each."""
         weight = self.mass * GRAVITY
+        Z = np.asarray(Z, dtype=float)
         if which == "ssp":
             vc = run.vc_ssp
             if self.kind == "compliant":
-                c = run.ssp.contact(z)
-                fx, fz = c.force
-                stance_z = -c.deformation[1]
-                x, zc, theta = z[0], z[1], z[2]
+                contacts = [run.ssp.contact(z) for z in Z.T]
+                fx, fz = np.array([c.force for c in contacts]).T
+                stance_z = -np.array([c.deformation[1] for c in contacts])
+                x, zc, theta = Z[0], Z[1], Z[2]
             else:
-                fx, fz = run.ssp.contact_force(z)
-                stance_z = 0.0
-                x = z[0]
-                theta, zc = run.ssp.geometry(x)[:2]
-            rx, rz = run.ssp.posture.terms(vc.phase(x), SWING_TERMS)
+                fx, fz = np.array([run.ssp.contact_force(z) for z in Z.T]).T
+                stance_z = np.zeros(Z.shape[1])
+                x = Z[0]
+                theta, zc = np.array([run.ssp.geometry(xi)[:2] for xi in x]).T
+            rx, rz = run.ssp.posture.terms_at(vc.phase(x), SWING_TERMS)
             swing_z = zc - np.sin(theta) * rx + np.cos(theta) * rz
-            q_b = vc.reference(x)[0]
+            q_b = vc.positions(x)
             # the friction cone |F_x| <= mu F_z as two smooth rows: at take-off F_z = 0 (g3) forces
             # F_x = 0, and the kink of |F_x| there spoils both the finite differences and Newton
-            return [fz / weight, (self.ground.mu * fz - fx) / weight, (self.ground.mu * fz + fx) / weight,
-                    -stance_z / 0.01, (swing_z - self.options.swing_clearance) / 0.01, q_b[2] / 0.1, q_b[3] / 0.1]
-        stance_foot, swing_foot = run.flight.foot_positions(z)
-        q_b = run.vc_flight.reference(z[0])[0]
-        return [q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01, (swing_foot[1] - FOOT_CLEARANCE) / 0.01]
+            return np.column_stack([fz / weight, (self.ground.mu * fz - fx) / weight, (self.ground.mu * fz + fx) / weight,
+                                    -stance_z / 0.01, (swing_z - self.options.swing_clearance) / 0.01, q_b[2] / 0.1,
+                                    q_b[3] / 0.1])
+        x, zc, theta = Z[0], Z[1], Z[2]
+        rho = run.flight.posture.terms_at(run.vc_flight.phase(x), np.r_[STANCE_TERMS[:2], SWING_TERMS])
+        # foot heights z_CM + (R(theta) rho)_z with R = [[c, s], [-s, c]]
+        stance_z = zc - np.sin(theta) * rho[0] + np.cos(theta) * rho[1]
+        swing_z = zc - np.sin(theta) * rho[2] + np.cos(theta) * rho[3]
+        q_b = run.vc_flight.positions(x)
+        return np.column_stack([q_b[2] / 0.1, q_b[3] / 0.1, stance_z / 0.01, (swing_z - FOOT_CLEARANCE) / 0.01])
 
     # ------------------------------------------------------------ evaluation
     def evaluate(self, x, segments=None) -> dict:

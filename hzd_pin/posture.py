@@ -100,6 +100,10 @@ class PostureMap:
         """Selected fields as plain floats (see :data:`STANCE_TERMS` etc.)."""
         return self.flat(s)[rows].tolist()
 
+    def terms_at(self, s, rows) -> np.ndarray:
+        """Selected fields at many phases ``s`` (N,), (len(rows), N)."""
+        return np.array([self.flat(si)[rows] for si in np.asarray(s, float)]).reshape(-1, len(rows)).T
+
     def __call__(self, s: float) -> Posture:
         return _unflatten(s, self.flat(s))
 
@@ -204,6 +208,16 @@ class PostureTable:
         if not -1.0 <= u <= 1.0:
             return self.exact.terms(s, rows)
         return (self._coeffs[rows] @ np.cos(self._k * np.arccos(u))).tolist()
+
+    def terms_at(self, s, rows) -> np.ndarray:
+        """Selected fields at many phases ``s`` (N,) in one matrix product, (len(rows), N)."""
+        s = np.asarray(s, dtype=float)
+        u = (s - self._center) / self._half
+        inside = np.abs(u) <= 1.0
+        out = np.empty((len(rows), s.size))
+        out[:, inside] = self._coeffs[rows] @ np.cos(np.outer(self._k, np.arccos(u[inside])))
+        out[:, ~inside] = self.exact.terms_at(s[~inside], rows)
+        return out
 
 
 POSTURE_CACHE_SIZE = 6  # a Jacobian sweep reuses the two base phases; perturbed alphas are used once

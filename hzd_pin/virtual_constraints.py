@@ -115,6 +115,11 @@ class VirtualConstraint:
         C = self._power
         return C @ powers, C @ d1, C @ d2
 
+    def positions(self, x) -> np.ndarray:
+        """``q_r`` at many CoM positions ``x`` (N,) at once, (4, N), rad."""
+        s = (np.asarray(x, dtype=float) - self.xi_start) / self.span
+        return self._power @ np.power(s[None, :], _EXPONENTS[self.degree][:, None])
+
     def reference(self, x: float):
         """``(q_r, dq_r/dx, d2q_r/dx2)`` at CoM position ``x`` (m); rad, rad/m, rad/m^2."""
         q, dq, ddq = self.reference_s(self.phase(x))
