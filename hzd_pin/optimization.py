@@ -51,7 +51,7 @@ from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
 from .floquet import floquet_multipliers, monodromy_from_pieces
 from .gait_builder import phase_work
-from .posture import STANCE_TERMS, SWING_TERMS, PostureCache
+from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
 from .step import HybridRunner, StepOptions
@@ -342,10 +342,12 @@ class GaitProblem:
                 stance_z = -np.array([c.deformation[1] for c in contacts])
                 x, zc, theta = Z[0], Z[1], Z[2]
             else:
-                fx, fz = np.array([run.ssp.contact_force(z) for z in Z.T]).T
+                # per sample the force, then the pitch and height: geometry's one-entry cache
+                # holds this xi from the force's call
+                fx, fz, theta, zc = np.array([(*run.ssp.contact_force(z), *run.ssp.geometry(z[0])[:2])
+                                              for z in Z.T]).T
                 stance_z = np.zeros(Z.shape[1])
                 x = Z[0]
-                theta, zc = np.array([run.ssp.geometry(xi)[:2] for xi in x]).T
             rx, rz = run.ssp.posture.terms_at(vc.phase(x), SWING_TERMS)
             swing_z = zc - np.sin(theta) * rx + np.cos(theta) * rz
             q_b = vc.positions(x)
@@ -354,13 +356,10 @@ class GaitProblem:
             return np.column_stack([fz / weight, (self.ground.mu * fz - fx) / weight, (self.ground.mu * fz + fx) / weight,
                                     -stance_z / 0.01, (swing_z - self.options.swing_clearance) / 0.01, q_b[2] / 0.1,
                                     q_b[3] / 0.1])
-        x, zc, theta = Z[0], Z[1], Z[2]
-        rho = run.flight.posture.terms_at(run.vc_flight.phase(x), np.r_[STANCE_TERMS[:2], SWING_TERMS])
-        # foot heights z_CM + (R(theta) rho)_z with R = [[c, s], [-s, c]]
-        stance_z = zc - np.sin(theta) * rho[0] + np.cos(theta) * rho[1]
-        swing_z = zc - np.sin(theta) * rho[2] + np.cos(theta) * rho[3]
-        q_b = run.vc_flight.positions(x)
-        return np.column_stack([q_b[2] / 0.1, q_b[3] / 0.1, stance_z / 0.01, (swing_z - FOOT_CLEARANCE) / 0.01])
+        stance_foot, swing_foot = run.flight.foot_positions(Z)
+        q_b = run.vc_flight.positions(Z[0])
+        return np.column_stack([q_b[2] / 0.1, q_b[3] / 0.1, stance_foot[1] / 0.01,
+                                (swing_foot[1] - FOOT_CLEARANCE) / 0.01])
 
     # ------------------------------------------------------------ evaluation
     def evaluate(self, x, segments=None) -> dict:

@@ -257,6 +257,7 @@ _SCALAR_FIELDS = Posture._fields[10:]
 STANCE_TERMS = np.array([21, 22, 23, 24, 33, 35])  # rho_stance (2), drho_stance (2), inertia, beta
 SWING_TERMS = np.array([27, 28])  # rho_swing
 PITCH_TERMS = np.array([33, 35])  # inertia, beta
+FOOT_TERMS = np.array([21, 22, 27, 28])  # rho_stance (2), rho_swing (2)
 # rho_stance, drho_stance, ddrho_stance, inertia, dinertia, beta, dbeta
 JACOBIAN_TERMS = np.array([21, 22, 23, 24, 25, 26, 33, 34, 35, 36])
 

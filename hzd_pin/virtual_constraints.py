@@ -117,7 +117,7 @@ class VirtualConstraint:
 
     def positions(self, x) -> np.ndarray:
         """``q_r`` at many CoM positions ``x`` (N,) at once, (4, N), rad."""
-        s = (np.asarray(x, dtype=float) - self.xi_start) / self.span
+        s = self.phase(np.asarray(x, dtype=float))
         return self._power @ np.power(s[None, :], _EXPONENTS[self.degree][:, None])
 
     def reference(self, x: float):

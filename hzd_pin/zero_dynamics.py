@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .ground import CompliantGround, ExponentialNormal, HertzNormal, SilvaNormal
-from .posture import JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureCache, PostureMap, PostureTable, rotation
+from .posture import FOOT_TERMS, JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureCache, PostureMap, PostureTable, rotation
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
@@ -334,11 +334,15 @@ class Flight(_Phase):
         return self._theta_dot(P, z[5], z[3] / self.constraint.span)
 
     def foot_positions(self, z):
-        """World (x, z) of the stance (trailing) and swing (leading) feet, each (2,)."""
-        P = self.posture(self.constraint.phase(z[0]))
-        R = rotation(z[2])
-        com = np.array([z[0], z[1]])
-        return com + R @ P.rho_stance, com + R @ P.rho_swing
+        """World (x, z) of the stance (trailing) and swing (leading) feet, ``r_CM + R(theta) rho``:
+        each (2,) at one state (6,), each (2, N) at states (6, N) (the posture terms of all in
+        one product)."""
+        x, zc, theta = np.asarray(z, dtype=float)[:3]
+        rho = self.posture.terms_at(np.atleast_1d(self.constraint.phase(x)), FOOT_TERMS)
+        c, s = np.cos(theta), np.sin(theta)  # R(theta) = [[c, s], [-s, c]] (posture.rotation)
+        shape = (2,) + np.shape(x)
+        return tuple(np.reshape([x + c * rho[k] + s * rho[k + 1], zc - s * rho[k] + c * rho[k + 1]], shape)
+                     for k in (0, 2))
 
     def landing_guard(self, z) -> float:
         """Height of the swing foot, m: zero at landing (eq. 9, z_2 = 0)."""
