@@ -132,11 +132,13 @@ def _cmd_optimize(args) -> int:
         raise HzdPinError(f"--min-flight-time must be in [0, 0.5] s, got {args.min_flight_time}")
     if not 0.0 <= args.swing_clearance <= 0.2:
         raise HzdPinError(f"--swing-clearance must be in [0, 0.2] m, got {args.swing_clearance}")
+    if not 1e-3 <= args.objective_scale <= 1e4:
+        raise HzdPinError(f"--objective-scale must be in [1e-3, 1e4], got {args.objective_scale}")
     if not 1 <= args.jobs <= 64:
         raise HzdPinError(f"--jobs must be in [1, 64], got {args.jobs}")
     options = OptimizationOptions(method=args.method, max_iterations=args.max_iterations, max_floquet=max_floquet,
                                   swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time,
-                                  jacobian_workers=args.jobs)
+                                  jacobian_workers=args.jobs, objective_scale=args.objective_scale)
     ground = _ground_for(args)
     print(f"hzd-pin optimize: {ground.kind} ground, {args.speed} m/s, {args.method}"
           f"{'' if max_floquet is None else f', max |Lambda| <= {max_floquet}'}", file=sys.stderr)
@@ -252,6 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scipy optimizer (default SLSQP; see the README for the measured comparison)")
     opt.add_argument("--max-iterations", type=int, default=OptimizationOptions.max_iterations,
                      help="per optimizer stage (default %(default)s)")
+    opt.add_argument("--objective-scale", type=float, default=OptimizationOptions.objective_scale, metavar="C",
+                     help="SLSQP minimizes C * CoT (default %(default)s); the cold start's result depends on C "
+                          "(measured in the README); try 10-100 on rigid ground")
     opt.add_argument("--jobs", type=int, default=_default_jobs(), metavar="N",
                      help="processes sharing each finite-difference Jacobian (default %(default)s: this machine's "
                           "cores, at most 4; same result for any N)")

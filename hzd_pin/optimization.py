@@ -158,6 +158,14 @@ class OptimizationOptions:
     # cold compliant start runs three stages, so the default bounds the wall time (--max-iterations)
     max_iterations: int = 60
     tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
+    # SLSQP minimizes objective_scale * CoT.  Its quasi-Newton model starts from the identity
+    # Hessian in the scaled variables, so this sets the length of its first steps; the capped cold
+    # start's result depends on it, but not one way.  Measured, cold start, |Lambda| <= 1 (CoT,
+    # wall s): rigid 2.0 m/s: 1 -> 0.1639 (106), 10 -> 0.1449 (102), 30 -> 0.1479 (77), 100 ->
+    # 0.1437 (62), 300 -> 0.1464 (117), 1000 -> 0.1451 (136); rigid 2.6 m/s: 1 -> 0.2191, 100 ->
+    # 0.2048; rigid 3.2 m/s: 1 -> 0.2481, 100 -> 0.2908; peat 2.0 m/s: 1 -> 0.1668 (253), 10 ->
+    # 0.1879 (368), 100 -> 0.1738 (308).  Default 1 (no scale wins everywhere); --objective-scale
+    objective_scale: float = 1.0
     # accept a point whose scaled max violation is below this: 10x the noise floor of the residuals
     # at the optimizer's rtol 1e-9 (measured ~1e-6); the gait file is then polished to 1e-9 at rtol 1e-12
     constraint_tolerance: float = 1e-5
@@ -894,7 +902,9 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
             state["jac_x"], state["jac"] = y.copy(), (g * S, Je * S, Ji * S)
         return state["jac"]
 
-    fun = lambda y: problem.evaluate(y * S)["cot"]  # noqa: E731
+    # (OptimizationOptions.objective_scale; trust-constr unscaled: not measured with a scale)
+    c = opts.objective_scale if opts.method == "SLSQP" else 1.0
+    fun = lambda y: c * problem.evaluate(y * S)["cot"]  # noqa: E731
     eq = lambda y: problem.evaluate(y * S)["eq"]  # noqa: E731
     ineq = lambda y: problem.evaluate(y * S)["ineq"]  # noqa: E731
     lb = np.full(L.size, -np.inf)
@@ -951,7 +961,7 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
     else:
         constraints = [{"type": "eq", "fun": eq, "jac": lambda y: jac_at(y)[1]},
                        {"type": "ineq", "fun": ineq, "jac": lambda y: jac_at(y)[2]}]
-        res = minimize(fun, x0 / S, method="SLSQP", jac=lambda y: jac_at(y)[0], constraints=constraints,
+        res = minimize(fun, x0 / S, method="SLSQP", jac=lambda y: c * jac_at(y)[0], constraints=constraints,
                        bounds=bounds, callback=slsqp_callback,
                        options={"maxiter": max_iterations, "ftol": opts.tolerance})
     x = res.x * S
@@ -1060,6 +1070,7 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
     solver = {"optimizer": problem.options.method, "max_floquet": problem.options.max_floquet,
               "swing_clearance_m": problem.options.swing_clearance,
               "min_flight_time_s": problem.options.min_flight_time,
+              "objective_scale": problem.options.objective_scale,
               "derivatives": "forward differences, block-sparse over the two shooting segments",
               "package_version": __version__}
     if result is not None:

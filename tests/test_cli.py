@@ -106,6 +106,8 @@ def test_ground_fit_writes_readable_files(tmp_path):
         (["check", "missing.json"], "missing.json"),
         (["polish", "missing.json", "-o", "g.json"], "missing.json"),
         (["optimize", "--ground", "rigid", "--speed", "2", "--jobs", "0", "-o", "g.json"], "--jobs must be in [1, 64]"),
+        (["optimize", "--ground", "rigid", "--speed", "2", "--objective-scale", "0", "-o", "g.json"],
+         "--objective-scale must be in [1e-3, 1e4]"),
     ],
 )
 def test_optimize_and_check_refuse_bad_input(argv, message, tmp_path):

@@ -143,6 +143,36 @@ def test_slsqp_is_restarted_after_a_breakdown_with_the_iterations_left(robot, mo
     assert opt.optimize_gait(problem, np.zeros(3)).cot == 0.5 and len(runs) == 1
 
 
+def test_objective_scale_multiplies_what_slsqp_sees_and_nothing_else(robot, monkeypatch):
+    """SLSQP gets c * CoT and c * dCoT/dy (consistent: its line search would fail otherwise);
+    the constraints, the reported CoT and the chosen point are the unscaled problem's."""
+    import hzd_pin.optimization as optimization
+
+    seen = {}
+
+    def fake_minimize(fun, y0, method, jac, constraints, **kwargs):
+        seen[method] = (fun(y0), jac(y0), constraints[0]["fun"](y0))
+        from scipy.optimize import OptimizeResult
+
+        return OptimizeResult(x=y0, message="fake", status=0, success=True)
+
+    from hzd_pin.gait import load_gait
+
+    monkeypatch.setattr(optimization, "minimize", fake_minimize)
+    runs = {}
+    for c in (1.0, 100.0):
+        problem = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(objective_scale=c))
+        x0 = optimization.decision_vector_from_gait(problem, load_gait(BUNDLED / "rigid_2.0.json"))  # feasible
+        result = optimization._optimize_once(problem, x0, None, 1, 0)
+        runs[c] = seen["SLSQP"], result.cot
+    (f1, g1, e1), cot1 = runs[1.0]
+    (f100, g100, e100), cot100 = runs[100.0]
+    assert f100 == pytest.approx(100.0 * f1, rel=1e-12)
+    np.testing.assert_allclose(g100, 100.0 * g1, rtol=1e-12)
+    np.testing.assert_array_equal(e100, e1)
+    assert cot100 == cot1 == pytest.approx(f1, rel=1e-12)
+
+
 def test_bad_speed(robot):
     with pytest.raises(ValueError, match="speed must be in"):
         GaitProblem(robot, load_ground("rigid"), 12.0)
