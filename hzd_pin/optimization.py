@@ -203,7 +203,7 @@ class Segment:
     samples: np.ndarray | None = None  # path-constraint values (scaled, >= 0 feasible)
     positive_work: float = 0.0
     negative_work: float = 0.0
-    sol: object = None
+    sol: object = None  # dense output: the solve_ivp interpolant, or the flight's FlightArc
     phi: np.ndarray | None = None  # fundamental matrix over the segment (with the Floquet constraint)
 
 
@@ -305,17 +305,23 @@ class GaitProblem:
         if not duration > 0.0:
             return Segment(False, "non-positive phase duration")
         variational = self.options.max_floquet is not None
+        n = phase.dim
         try:
-            sol = run.integrate_phase(phase, np.asarray(z0, float), duration, method, variational)
-            if sol.status != 0:
-                return Segment(False, sol.message)
-            n = phase.dim
-            phi = sol.y[n:, -1].reshape(n, n) if variational else None
+            # the flight in closed form where it applies (exact: no integrator error in its columns)
+            arc = run.flight.arc(z0, duration) if which == "flight" else None
+            if arc is not None:
+                dense, z_end, phi = arc, arc.y_end, (arc.phi if variational else None)
+            else:
+                sol = run.integrate_phase(phase, np.asarray(z0, float), duration, method, variational)
+                if sol.status != 0:
+                    return Segment(False, sol.message)
+                dense, z_end = sol.sol, sol.y[:n, -1]
+                phi = sol.y[n:, -1].reshape(n, n) if variational else None
             times = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
-            values = self._path_constraints(run, which, sol.sol(times)[:n])
+            values = self._path_constraints(run, which, dense(times)[:n])
             samples = self._cell_minima(which, values)
-            positive, negative = phase_work(run, phase, sol.sol, duration, WORK_PANELS, WORK_POINTS, exact=False)
-            return Segment(True, "ok", sol.y[:n, -1], samples, positive, negative, sol, phi)
+            positive, negative = phase_work(run, phase, dense, duration, WORK_PANELS, WORK_POINTS, exact=False)
+            return Segment(True, "ok", z_end, samples, positive, negative, dense, phi)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
 

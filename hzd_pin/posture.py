@@ -202,6 +202,10 @@ class PostureTable:
         v = self._coeffs @ np.cos(self._k * np.arccos(u))
         return _unflatten(s, v)
 
+    def covers(self, *s) -> bool:
+        """Whether the phases ``s`` are all inside the table's domain (the Chebyshev fit)."""
+        return bool(np.all(np.abs((np.asarray(s, dtype=float) - self._center) / self._half) <= 1.0))
+
     def terms(self, s: float, rows) -> list:
         """Selected fields as plain floats: the integrators' fast path."""
         u = (s - self._center) / self._half

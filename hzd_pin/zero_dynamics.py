@@ -35,7 +35,7 @@ from .posture import FOOT_TERMS, JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERM
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
-__all__ = ["CompliantStance", "Flight", "ContactState", "FullState", "TAKEOFF_GUARDS"]
+__all__ = ["CompliantStance", "Flight", "FlightArc", "ContactState", "FullState", "TAKEOFF_GUARDS"]
 
 
 class ContactState(NamedTuple):
@@ -300,6 +300,59 @@ class CompliantStance(_Phase):
         return self._full_order(q, v, P, xd, c.force[0] / m, c.force)
 
 
+# the flight arc's pitch integrands are interpolated on Chebyshev points of the arc's phase interval:
+# degree ARC_DEGREE, accepted when the last ARC_TAIL coefficients are below ARC_TOL of the largest
+# (else the arc is integrated numerically); measured on the bundled flights: the coefficients
+# fall below 1e-14 by degree ~20
+ARC_DEGREE, ARC_TAIL, ARC_TOL = 32, 4, 1e-13
+MIN_ARC_SPEED = 1e-2  # m/s; below this CoM speed the phase hardly moves and the arc is not used
+
+
+class FlightArc:
+    """The flight zero dynamics solved in closed form over ``[0, duration]``.
+
+    The CoM is ballistic and ``sigma`` constant, so with ``s(t) = phase(x_0 + xdot t)`` and
+    ``a = 1 / I(s)``, ``b = beta(s) / I(s)`` the pitch of eq. (9.18) of [53],
+    ``thetadot = (sigma - beta sdot) / I``, integrates by the change of variable ``dt = span /
+    xdot ds``::
+
+        theta(t) = theta_0 + (sigma span / xdot) (A(s(t)) - A(s_0)) - (B(s(t)) - B(s_0))
+
+    with ``A, B`` antiderivatives of ``a, b`` (Chebyshev interpolants on the arc's phase
+    interval, integrated exactly).  The fundamental matrix ``Phi = dz(T)/dz_0`` is differentiated
+    from the same formula (:meth:`Flight.jacobian` integrated, without an integrator).
+    Callable like ``solve_ivp``'s dense output: ``arc(t)`` is (6,) or (6, N)."""
+
+    def __init__(self, z0, duration: float, span: float, xi_start: float, A, B, a, b):
+        self.z0, self.duration = np.asarray(z0, dtype=float), float(duration)
+        self._span, self._xi0 = span, xi_start
+        self._A, self._B, self._a, self._b = A, B, a, b  # A, B vanish at s_0
+        self.y_end = self(self.duration)
+
+    def __call__(self, t):
+        x0, z0, theta0, xd, zd, sigma = self.z0
+        t = np.asarray(t, dtype=float)
+        s = (x0 + xd * t - self._xi0) / self._span
+        theta = theta0 + sigma * self._span / xd * self._A(s) - self._B(s)
+        return np.array([x0 + xd * t, z0 + zd * t - 0.5 * GRAVITY * t**2, theta,
+                         np.full_like(t, xd), zd - GRAVITY * t, np.full_like(t, sigma)])
+
+    @property
+    def phi(self) -> np.ndarray:
+        """dz(T)/dz_0, (6, 6)."""
+        x0, _, _, xd, _, sigma = self.z0
+        T, span = self.duration, self._span
+        s0, sT = (x0 - self._xi0) / span, (x0 + xd * T - self._xi0) / span
+        k = sigma * span / xd
+        a0, aT, bT, b0 = self._a(s0), self._a(sT), self._b(sT), self._b(s0)
+        Phi = np.eye(6)
+        Phi[0, 3] = Phi[1, 4] = T
+        Phi[2, 0] = (k * (aT - a0) - (bT - b0)) / span
+        Phi[2, 3] = -sigma * span / xd**2 * self._A(sT) + (k * aT - bT) * T / span
+        Phi[2, 5] = span / xd * self._A(sT)
+        return Phi
+
+
 class Flight(_Phase):
     """Flight zero dynamics, z_f = [x, z, theta, xdot, zdot, sigma] ([53, eq. 9.18]).
 
@@ -325,6 +378,31 @@ class Flight(_Phase):
         J[0, 3] = J[1, 4] = 1.0
         J[2, 0], J[2, 3], J[2, 5] = dth_dx, dth_dsdot / span, dth_dsigma
         return J
+
+    def arc(self, z0, duration: float) -> FlightArc | None:
+        """The flight from ``z0`` for ``duration`` s in closed form (:class:`FlightArc`), or None
+        where it does not apply (CoM speed below MIN_ARC_SPEED, the phase leaves the posture
+        table's domain, or the integrands are not resolved at ARC_DEGREE)."""
+        from numpy.polynomial import Chebyshev
+
+        from .posture import PostureTable
+
+        z0 = np.asarray(z0, dtype=float)
+        xd = float(z0[3])
+        vc = self.constraint
+        s0, sT = vc.phase(z0[0]), vc.phase(z0[0] + xd * duration)
+        if not (xd > MIN_ARC_SPEED and isinstance(self.posture, PostureTable) and self.posture.covers(s0, sT)):
+            return None
+        nodes = np.cos(np.pi * np.arange(ARC_DEGREE + 1) / ARC_DEGREE)  # Chebyshev-Lobatto on [-1, 1]
+        s = 0.5 * (s0 + sT) + 0.5 * (sT - s0) * nodes
+        inertia, beta = self.posture.terms_at(s, PITCH_TERMS)
+        a = Chebyshev.fit(s, 1.0 / inertia, ARC_DEGREE, domain=[s0, sT])
+        b = Chebyshev.fit(s, beta / inertia, ARC_DEGREE, domain=[s0, sT])
+        for f in (a, b):
+            c = np.abs(f.coef)
+            if c[-ARC_TAIL:].max() > ARC_TOL * c.max():
+                return None
+        return FlightArc(z0, duration, vc.span, vc.xi_start, a.integ(lbnd=s0), b.integ(lbnd=s0), a, b)
 
     def com_height(self, z) -> float:
         return float(z[1])

@@ -225,7 +225,7 @@ def test_path_rows_hold_between_the_grid_points(robot, name):
         rows = out["ineq"][offset:offset + CONSTRAINT_CELLS * n].reshape(CONSTRAINT_CELLS, n)
         duration = x0[L.t_ssp] if which == "ssp" else x0[L.t_flight]
         fine = np.linspace(0.0, duration, 10 * CONSTRAINT_CELLS * CELL_POINTS + 1)
-        values = prob._path_constraints(run, which, seg.sol.sol(fine)[:run.ssp.dim if which == "ssp" else 6])
+        values = prob._path_constraints(run, which, seg.sol(fine)[:run.ssp.dim if which == "ssp" else 6])
         for k, dropped in prob._dropped[which].items():
             values[k, dropped] = np.inf
         cells = values[:-1].reshape(CONSTRAINT_CELLS, -1, n).min(axis=1)

@@ -172,6 +172,32 @@ def test_flight_is_the_full_order_dynamics(robot, guess):
     assert_jacobian(lambda y: np.array([run.flight.landing_guard(y)]), z, run.flight.landing_guard_gradient(z))
 
 
+@pytest.mark.parametrize("z", [[0.2, 0.62, 0.05, 2.0, 0.4, 0.3], [0.16, 0.7, -0.1, 1.6, 0.9, -0.6]])
+def test_flight_arc_is_the_integrated_flight(robot, guess, z):
+    """The closed-form flight (FlightArc) equals solve_ivp of the flight field at tight
+    tolerance, and its Phi equals the variational equations and central differences of
+    the arc's end state."""
+    from scipy.integrate import solve_ivp
+
+    run = runner_for(robot, guess, "peat")
+    z, T = np.array(z), 0.12
+    arc = run.flight.arc(z, T)
+    ref = solve_ivp(run.flight, (0.0, T), z, method="DOP853", rtol=1e-13, atol=1e-14, dense_output=True)
+    t = np.linspace(0.0, T, 37)
+    np.testing.assert_allclose(arc(t), ref.sol(t), rtol=0, atol=1e-11)
+    assert arc(T).shape == (6,) and arc(t).shape == (6, t.size)
+    np.testing.assert_allclose(arc.y_end, ref.y[:, -1], rtol=0, atol=1e-11)
+    var = run.integrate_phase(run.flight, z, T, "DOP853", True)
+    np.testing.assert_allclose(arc.phi, var.y[6:, -1].reshape(6, 6), rtol=0, atol=1e-7)
+    assert_jacobian(lambda y: run.flight.arc(y, T).y_end, z, arc.phi)
+
+
+def test_flight_arc_declines_where_it_does_not_apply(robot, guess):
+    run = runner_for(robot, guess, "peat")
+    assert run.flight.arc([0.2, 0.62, 0.05, 0.0, 0.4, 0.3], 0.1) is None  # the phase does not advance
+    assert run.flight.arc([0.2, 0.62, 0.05, 2.0, 0.4, 0.3], 5.0) is None  # beyond the posture table
+
+
 # --------------------------------------------------------------- rigid stance
 @pytest.mark.parametrize("xi", [-0.08, 0.0, 0.1])
 def test_rigid_stance_pins_the_foot_and_conserves_nothing_else(robot, guess, xi):
