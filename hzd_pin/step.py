@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
 
 from .floquet import saltation_matrix
 from .posture import PostureCache, rotation
@@ -56,6 +57,9 @@ ERRORS_AS_FAILURES = (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAl
 # scripts/bench.py (compliant: LSODA; rigid: DOP853)
 DEFAULT_SSP_METHOD = {"compliant": "LSODA", "rigid": "DOP853"}
 GUARD_MASK = 1e-7  # s; guards are not armed before this time into a phase (round-off at the start)
+# dense-output samples per phase scanned for a guard crossing that the event location stepped
+# over (see _first_guard_crossing)
+GUARD_SCAN = 400
 TOUCHDOWN_GRID = 41  # samples of the phase range scanned for the touchdown posture
 SAMPLES_PER_PHASE = 400  # GAIT_FORMAT.md: >= 200 per phase; 400 keeps the verifier's trapezoid CoT within 3e-4
 
@@ -321,7 +325,8 @@ class HybridRunner:
             self._fail(res, "takeoff_at_touchdown")
             return
         events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
-        sol = self._run(res, self.ssp, z0, opts.t_max_ssp, self.ssp_method, variational, events, names, "no_takeoff")
+        sol = self._run(res, self.ssp, z0, opts.t_max_ssp, self.ssp_method, variational, events, names, "no_takeoff",
+                        self.ssp.takeoff_guard)
         if sol is None:
             return
         y_end = sol.y_events[0][0]
@@ -345,7 +350,7 @@ class HybridRunner:
             return
         events, names = self._guards(self.flight, self.flight.landing_guard)
         sol = self._run(res, self.flight, res.z_flight_plus, opts.t_max_flight, opts.flight_method,
-                        variational, events, names, "no_landing")
+                        variational, events, names, "no_landing", self.flight.landing_guard)
         if sol is None:
             return
         y_end = sol.y_events[0][0]
@@ -369,7 +374,7 @@ class HybridRunner:
         dz, dz_dot = self.ssp.contact(z0).deformation[1], self.ssp.contact(z0).deformation[3]
         return dz < -TOUCHDOWN_GAP or (dz <= 0.0 and dz_dot <= 0.0)
 
-    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status):
+    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status, guard):
         try:
             sol = self.integrate_phase(phase, z0, t_max, method, variational, events)
         except ERRORS_AS_FAILURES as exc:
@@ -378,6 +383,10 @@ class HybridRunner:
         res.njev += sol.njev
         if sol.status == -1:
             return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {sol.message}")
+        try:
+            _first_guard_crossing(sol, phase.dim, guard)
+        except ERRORS_AS_FAILURES as exc:
+            return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {exc}")
         for name, t_ev in zip(names, sol.t_events):
             if name != "guard" and len(t_ev):
                 return self._fail(res, name)
@@ -389,6 +398,37 @@ class HybridRunner:
     def _fail(res, status, message=None):
         res.success, res.status, res.message = False, status, message or STATUS[status]
         return None
+
+
+def _first_guard_crossing(sol, n: int, guard) -> None:
+    """Make ``sol``'s guard event (its first event) the guard's first crossing from above.
+
+    solve_ivp sees an event only as a sign change between the ends of a step, so a guard that
+    crosses and comes back within one step is missed and the phase runs on past it -- measured on
+    a peat gait with 8x the ground stiffness: the swing foot dips 66 um into the ground for 2.3 ms
+    at landing and lifts again; DOP853 at rtol 1e-12 stepped over it and the flight ran on until
+    the phase left its range, while the variational integration (smaller steps) landed at the
+    first crossing.  The dense output is scanned at GUARD_SCAN points up to the event (or the
+    end); a crossing before the detected one is located by Brent's method on the dense output
+    and replaces it, and the events after it are dropped (they happened after the phase ended).
+    A dip shorter than 1/GUARD_SCAN of the phase can still be missed."""
+    detected = len(sol.t_events[0]) > 0
+    t_hi = float(sol.t_events[0][0]) if detected else float(sol.t[-1])
+    times = np.linspace(0.0, t_hi, GUARD_SCAN + 1)
+    times = times[times > GUARD_MASK]
+    if times.size < 2:
+        return
+    g = np.array([guard(y[:n]) for y in sol.sol(times).T])
+    down = np.flatnonzero((g[:-1] > 0.0) & (g[1:] <= 0.0))
+    if not down.size:
+        return
+    lo, hi = times[down[0]], times[down[0] + 1]
+    if detected and lo <= t_hi <= hi:
+        return  # the crossing the integrator found
+    t_cross = brentq(lambda t: guard(sol.sol(t)[:n]), lo, hi, xtol=1e-15)
+    y_cross = sol.sol(t_cross)
+    sol.t_events = [np.array([t_cross])] + [np.empty(0) for _ in sol.t_events[1:]]
+    sol.y_events = [y_cross[None, :]] + [np.empty((0, y_cross.size)) for _ in sol.t_events[1:]]
 
 
 def sample_step(runner: HybridRunner, step: StepResult, n_per_phase: int = SAMPLES_PER_PHASE) -> dict:

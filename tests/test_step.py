@@ -244,3 +244,43 @@ def test_sampled_accelerations_are_the_derivative_of_the_sampled_velocities(step
             fs = phase.full_state(sol(t)[:dim])
             dv = (phase.full_state(sol(t + h)[:dim]).v - phase.full_state(sol(t - h)[:dim]).v) / (2 * h)
             assert np.abs(fs.a - dv).max() < 1e-4 * max(1.0, np.abs(fs.a).max())
+
+
+def test_a_guard_crossing_inside_one_integrator_step_is_found():
+    """Analytic toy: y = t, guard (y - 0.5)^2 - 1e-6 dips below 0 on [0.499, 0.501] only;
+    RK45 steps over the dip (no event), the dense-output scan finds the first crossing."""
+    from scipy.integrate import solve_ivp
+
+    from hzd_pin.step import _first_guard_crossing
+
+    def guard(y):
+        return (y[0] - 0.5) ** 2 - 1e-6
+
+    event = lambda t, y: guard(y)  # noqa: E731
+    event.terminal, event.direction = True, -1.0
+    sol = solve_ivp(lambda t, y: [1.0], (0.0, 1.0), [0.0], method="RK45", dense_output=True, events=[event],
+                    max_step=0.3)
+    assert not len(sol.t_events[0])  # the integrator alone misses it
+    _first_guard_crossing(sol, 1, guard)
+    assert sol.t_events[0][0] == pytest.approx(0.499, abs=1e-12)
+    np.testing.assert_allclose(sol.y_events[0][0], [0.499], atol=1e-12)
+
+
+def test_a_grazing_landing_is_a_landing(robot):
+    """Regression (peat with 8x stiffness, tests/data): the swing foot dips 66 um into the ground
+    for 2.3 ms at landing and lifts again.  The plain step used to step over that crossing and
+    fail (the flight ran on until the phase left its range) while the variational step landed;
+    both now land at the first crossing."""
+    import json
+    from pathlib import Path
+
+    from hzd_pin.ground import ground_from_dict
+
+    d = json.loads((Path(__file__).parent / "data" / "peat_k8_grazing_landing.json").read_text())
+    run = HybridRunner(robot, d["alpha_ssp"], d["alpha_flight"], d["xi_ssp"], d["xi_flight"],
+                       ground_from_dict(d["ground"], name="peat_k8"), StepOptions(rtol=1e-12, atol=1e-12))
+    plain, variational = run.step(d["z_ssp_plus"]), run.step(d["z_ssp_plus"], variational=True)
+    assert plain.success and variational.success, plain.message
+    assert plain.t_flight == pytest.approx(variational.t_flight, abs=1e-9)
+    np.testing.assert_allclose(plain.z_next, variational.z_next, atol=1e-8)
+    assert run.flight.landing_guard(plain.z_flight_minus) == pytest.approx(0.0, abs=1e-12)
