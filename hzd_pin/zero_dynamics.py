@@ -308,6 +308,23 @@ ARC_DEGREE, ARC_TAIL, ARC_TOL = 32, 4, 1e-13
 MIN_ARC_SPEED = 1e-2  # m/s; below this CoM speed the phase hardly moves and the arc is not used
 
 
+def _lobatto(lo: float, hi: float, degree: int) -> np.ndarray:
+    """Chebyshev-Lobatto points of [lo, hi], degree + 1 of them."""
+    return 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.cos(np.pi * np.arange(degree + 1) / degree)
+
+
+def _interpolant(nodes, values, lo: float, hi: float, degree: int):
+    """The Chebyshev interpolant of ``values`` at the Lobatto ``nodes`` of [lo, hi], or None when
+    its last ARC_TAIL coefficients are not below ARC_TOL of the largest (not resolved)."""
+    from numpy.polynomial import Chebyshev
+
+    if not np.all(np.isfinite(values)):
+        return None
+    f = Chebyshev.fit(nodes, values, degree, domain=[lo, hi])
+    c = np.abs(f.coef)
+    return f if c[-ARC_TAIL:].max() <= ARC_TOL * max(c.max(), 1e-300) else None
+
+
 class FlightArc:
     """The flight zero dynamics solved in closed form over ``[0, duration]``.
 
@@ -383,8 +400,6 @@ class Flight(_Phase):
         """The flight from ``z0`` for ``duration`` s in closed form (:class:`FlightArc`), or None
         where it does not apply (CoM speed below MIN_ARC_SPEED, the phase leaves the posture
         table's domain, or the integrands are not resolved at ARC_DEGREE)."""
-        from numpy.polynomial import Chebyshev
-
         from .posture import PostureTable
 
         z0 = np.asarray(z0, dtype=float)
@@ -393,15 +408,12 @@ class Flight(_Phase):
         s0, sT = vc.phase(z0[0]), vc.phase(z0[0] + xd * duration)
         if not (xd > MIN_ARC_SPEED and isinstance(self.posture, PostureTable) and self.posture.covers(s0, sT)):
             return None
-        nodes = np.cos(np.pi * np.arange(ARC_DEGREE + 1) / ARC_DEGREE)  # Chebyshev-Lobatto on [-1, 1]
-        s = 0.5 * (s0 + sT) + 0.5 * (sT - s0) * nodes
+        s = _lobatto(s0, sT, ARC_DEGREE)
         inertia, beta = self.posture.terms_at(s, PITCH_TERMS)
-        a = Chebyshev.fit(s, 1.0 / inertia, ARC_DEGREE, domain=[s0, sT])
-        b = Chebyshev.fit(s, beta / inertia, ARC_DEGREE, domain=[s0, sT])
-        for f in (a, b):
-            c = np.abs(f.coef)
-            if c[-ARC_TAIL:].max() > ARC_TOL * c.max():
-                return None
+        a = _interpolant(s, 1.0 / inertia, s0, sT, ARC_DEGREE)
+        b = _interpolant(s, beta / inertia, s0, sT, ARC_DEGREE)
+        if a is None or b is None:
+            return None
         return FlightArc(z0, duration, vc.span, vc.xi_start, a.integ(lbnd=s0), b.integ(lbnd=s0), a, b)
 
     def com_height(self, z) -> float:
