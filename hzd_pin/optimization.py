@@ -636,6 +636,16 @@ class OptimizationResult:
     wall_time: float
     worst_constraints: list  # (name, violation) of the most violated
     status: int = 0  # scipy's status of the run whose point this is; DIVERGED_STATUS: our divergence stop
+    # the pipeline of :func:`solve`: one dict per optimizer stage (``iterations``, ``wall_time``
+    # above are the last stage's), and the wall time of the whole pipeline (restorations included)
+    stages: tuple = ()
+    total_wall_time: float = float("nan")
+
+
+def _stage(name: str, result: "OptimizationResult") -> dict:
+    """One entry of :attr:`OptimizationResult.stages`."""
+    return {"stage": name, "iterations": result.iterations, "wall_time_s": result.wall_time,
+            "cost_of_transport": result.cot, "converged": bool(result.success)}
 
 
 METHODS = ("SLSQP", "trust-constr")
@@ -1083,6 +1093,10 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
         solver.update({"iterations": result.iterations, "evaluations": result.evaluations,
                        "wall_time_s": result.wall_time, "constraint_violation": result.max_violation,
                        "status": "converged" if result.success else "infeasible", "message": str(result.message)})
+        if result.stages:  # the whole pipeline of solve(); iterations / wall_time_s above: its last stage
+            solver.update({"stages": [dict(stage) for stage in result.stages],
+                           "iterations_total": sum(stage["iterations"] for stage in result.stages),
+                           "wall_time_total_s": result.total_wall_time})
     gait = build_gait(run, step, problem.speed, floquet, solver)
     return gait, step, floquet
 
@@ -1098,6 +1112,14 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
     start: the gait file ``init`` (any speed, either ground) through
     :func:`decision_vector_from_gait`.
     """
+    started = time.perf_counter()
+    problem, result, before = _solve(robot, ground, speed, options, init, progress)
+    return problem, dataclasses.replace(result, stages=before + result.stages,
+                                        total_wall_time=time.perf_counter() - started)
+
+
+def _solve(robot, ground, speed: float, options: OptimizationOptions, init, progress):
+    """:func:`solve` without the bookkeeping: ``(problem, result, stages before the result's own)``."""
     from dataclasses import replace
 
     problem = GaitProblem(robot, ground, speed, options)
@@ -1118,20 +1140,22 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
                 progress({"message": "warm start: restoring feasibility first"
                                      + (" (with the stability bound)" if near else "")})
             x0 = restore_feasibility(problem, x0, progress=progress, keep_floquet=near)
-        return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK)
+        return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK), ()
+    before = ()
     if problem.kind == "compliant":
         # rigid ground first, then continue to the compliant ground from that gait (measured at
         # 2 m/s on peat: the restoration from the heuristic stalls at violation 0.86 after 25
         # Jacobians; from the rigid optimum it reaches 3e-8 in 9)
-        x0 = _from_rigid(robot, ground, problem, options, progress)
+        x0, before = _from_rigid(robot, ground, problem, options, progress)
     else:
         x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
-    return problem, _bounded_after_free(problem, x0, progress)
+    return problem, _bounded_after_free(problem, x0, progress), before
 
 
-def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOptions, progress=None) -> np.ndarray:
+def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOptions, progress=None):
     """Cold-start homotopy: the most efficient rigid-ground gait of the same speed, converted to
-    ``problem``'s compliant ground (:func:`_convert`) and restored to feasibility there."""
+    ``problem``'s compliant ground (:func:`_convert`) and restored to feasibility there.
+    Returns ``(x0, the rigid stages)``."""
     from dataclasses import replace
 
     from .ground import RigidGround
@@ -1140,18 +1164,19 @@ def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOption
         progress({"message": "rigid ground first (homotopy to compliant ground)"})
     rigid, rigid_result = solve(robot, RigidGround("rigid", ground.mu), problem.speed,
                                 replace(options, max_floquet=None), progress=progress)
+    stages = tuple(dict(stage, stage=f"rigid ground first: {stage['stage']}") for stage in rigid_result.stages)
     if not rigid_result.success:
         if progress is not None:
             progress({"message": "the rigid gait did not converge: restoring the heuristic gait on the compliant "
                                  "ground instead"})
-        return restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
+        return restore_feasibility(problem, initial_decision_vector(problem), progress=progress), stages
     L = rigid.layout
     x_r = rigid_result.x
     x0 = _convert(problem, x_r[L.alpha_ssp].reshape(4, 7), x_r[L.alpha_flight].reshape(4, 7), x_r[L.z_ssp],
                   x_r[L.z_flight], x_r[L.t_ssp], x_r[L.t_flight], *rigid.normalisation(x_r))
     if progress is not None:
         progress({"message": "compliant ground from the rigid gait: restoring feasibility first"})
-    return restore_feasibility(problem, x0, progress=progress)
+    return restore_feasibility(problem, x0, progress=progress), stages
 
 
 def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = -np.inf) -> OptimizationResult:
@@ -1163,13 +1188,16 @@ def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = 
 
     bound = problem.options.max_floquet
     if bound is None:
-        return optimize_gait(problem, x0, progress=progress)
+        result = optimize_gait(problem, x0, progress=progress)
+        return replace(result, stages=(_stage("optimize", result),))
+    stages = []
     out = problem.evaluate(x0)
     if not (out["ok"] and out["max_abs"] < bound + slack):
         if progress is not None:
             progress({"message": "stage 1: the most efficient gait without the stability bound"})
         free = GaitProblem(problem.robot, problem.ground, problem.speed, replace(problem.options, max_floquet=None))
         first = optimize_gait(free, x0, progress=progress)
+        stages.append(_stage("stage 1: without the stability bound", first))
         if first.success:
             x0 = first.x
         if progress is not None:
@@ -1178,4 +1206,6 @@ def _bounded_after_free(problem: GaitProblem, x0, progress=None, slack: float = 
         # ended at CoT 0.193 with the bound violated by 14 (scaled), stage 2's iterates reached
         # violation 1e8 within 10 iterations); the restoration with h_Lambda lands inside it
         x0 = restore_feasibility(problem, x0, progress=progress, keep_floquet=True)
-    return optimize_gait(problem, x0, progress=progress)
+    result = optimize_gait(problem, x0, progress=progress)
+    stages.append(_stage(f"{'stage 2: ' if stages else ''}with max |Lambda| <= {bound}", result))
+    return replace(result, stages=tuple(stages))

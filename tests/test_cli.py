@@ -166,3 +166,7 @@ def test_optimize_end_to_end_then_check(tmp_path):
     report = json.loads(chk.stdout)
     assert chk.returncode == 0, report["failures"]
     assert report["speed"] == 2.05 and report["max_abs_variational"] < 1.0
+    solver = json.loads((tmp_path / "g.json").read_text())["solver"]  # the pipeline's record
+    assert [st["stage"] for st in solver["stages"]] == ["with max |Lambda| <= 1.0"]  # a warm start near its bound
+    assert solver["iterations_total"] == solver["stages"][-1]["iterations"] == solver["iterations"] <= 4
+    assert solver["wall_time_total_s"] >= solver["wall_time_s"] > 0.0

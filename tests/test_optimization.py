@@ -173,6 +173,28 @@ def test_objective_scale_multiplies_what_slsqp_sees_and_nothing_else(robot, monk
     assert cot100 == cot1 == pytest.approx(f1, rel=1e-12)
 
 
+def test_solve_records_every_stage_of_a_cold_compliant_start(robot, monkeypatch):
+    """The pipeline's record: the rigid homotopy's stage, stage 1 (free), stage 2 (bounded), in
+    order, with their own iteration counts; the total wall time covers them all.  The optimizer
+    and the restoration are stubbed (the pipeline's logic is what is tested)."""
+    import hzd_pin.optimization as optimization
+    from hzd_pin.optimization import OptimizationResult, solve
+
+    counts = iter([11, 22, 33])
+
+    def fake_optimize(problem, x0, progress=None):
+        return OptimizationResult(True, "fake", np.array(x0, float), 0.2, 0.0, next(counts), 1, 0.01, [])
+
+    monkeypatch.setattr(optimization, "optimize_gait", fake_optimize)
+    monkeypatch.setattr(optimization, "restore_feasibility", lambda problem, x0, **kw: np.array(x0, float))
+    monkeypatch.setattr(optimization.GaitProblem, "evaluate", lambda self, x, segments=None: {"ok": True, "max_abs": 5.0})
+    _, result = solve(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
+    assert [(st["stage"], st["iterations"]) for st in result.stages] == [
+        ("rigid ground first: optimize", 11), ("stage 1: without the stability bound", 22),
+        ("stage 2: with max |Lambda| <= 1.0", 33)]
+    assert result.iterations == 33 and result.total_wall_time >= 0.0
+
+
 def test_bad_speed(robot):
     with pytest.raises(ValueError, match="speed must be in"):
         GaitProblem(robot, load_ground("rigid"), 12.0)
