@@ -302,8 +302,9 @@ class CompliantStance(_Phase):
 
 # the flight arc's pitch integrands are interpolated on Chebyshev points of the arc's phase interval:
 # degree ARC_DEGREE, accepted when the last ARC_TAIL coefficients are below ARC_TOL of the largest
-# (else the arc is integrated numerically); measured on the bundled flights: the coefficients
-# fall below 1e-14 by degree ~20
+# (else the arc is integrated numerically); measured on the four bundled flights: the coefficients
+# of 1/I fall below 1e-14 of the largest from degree 20-24, those of beta/I from 24-28, and the
+# last four at degree 32 are 1e-15..8e-15
 ARC_DEGREE, ARC_TAIL, ARC_TOL = 32, 4, 1e-13
 MIN_ARC_SPEED = 1e-2  # m/s; below this CoM speed the phase hardly moves and the arc is not used
 
