@@ -545,14 +545,15 @@ class GaitProblem:
         return z_s[0], z_s[1] / run.ssp.kappa(z_s[0])
 
     # ----------------------------------------------------------- derivatives
-    def jacobians(self, x):
-        """Forward-difference gradient of the CoT and Jacobians of eq/ineq, by blocks.
+    def jacobians(self, x, base: dict | None = None):
+        """Forward-difference gradient of the CoT and Jacobians of eq/ineq, by blocks (``base``:
+        :meth:`evaluate` at ``x`` if the caller has it; the one-entry cache may hold another point).
 
         With ``options.jacobian_workers`` > 1 the columns are shared between this process and
         forked copies of it (:func:`_columns_in_fork`); every column is computed exactly as in
         the serial loop, so the result is the same to the last bit."""
         x = np.asarray(x, dtype=float)
-        base = self.evaluate(x)
+        base = self.evaluate(x) if base is None else base
         n = self.layout.size
         workers = min(self.options.jacobian_workers, n) if base["ok"] and _CAN_FORK else 1
         if workers <= 1:
@@ -829,7 +830,7 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
         if viol <= tolerance or not out["ok"]:
             break
         if jac_y is None or not np.array_equal(jac_y, y):  # after a failed line search: same point
-            _, Je, Ji = problem.jacobians(y * S)
+            _, Je, Ji = problem.jacobians(y * S, base=out)  # out: the evaluation at y (the cache may hold a trial)
             jac_y = y.copy()
         candidates = []  # (violation after the full step, order, step, evaluation)
         for d in _feasibility_steps(out["eq"], out["ineq"], Je * S, Ji * S, np.maximum(lb - y, -radius),

@@ -57,6 +57,24 @@ def test_jacobian_shared_between_processes_is_identical(robot):
     assert shared.evaluations == serial.evaluations
 
 
+def test_jacobian_from_the_callers_base_evaluation_is_the_same(robot):
+    """jacobians(x, base=evaluate(x)) skips the base re-evaluation (the one-entry cache may hold
+    another point) and changes nothing."""
+    prob = GaitProblem(robot, load_ground("rigid"), 2.0)
+    x0 = initial_decision_vector(prob)
+    base = prob.evaluate(x0)
+    prob.evaluate(x0 + 1e-3)  # the cache now holds another point
+    before = prob.evaluations
+    with_base = prob.jacobians(x0, base=base)
+    used = prob.evaluations - before
+    prob.evaluate(x0 + 1e-3)
+    before = prob.evaluations
+    without = prob.jacobians(x0)
+    assert prob.evaluations - before == used + 1
+    for a, b in zip(with_base, without):
+        assert np.array_equal(a, b)
+
+
 def test_jacobians_match_central_differences(problem):
     """Forward-difference derivatives vs central differences (truncation O(h) vs O(h^2))."""
     prob, x0 = problem
