@@ -56,7 +56,8 @@ TABLE_COLUMNS = (
     "reason", "start",
     "cost_of_transport", "step_length_m", "step_frequency_hz", "t_ssp_s", "t_flight_s", "max_abs_floquet",
     "peak_normal_force_bw", "positive_actuator_J", "negative_actuator_J", "ground_damping_J", "impact_loss_J",
-    "dissipated_J", "energy_residual_J", "iterations", "evaluations", "wall_time_s", "gait_file",
+    "dissipated_J", "energy_residual_J", "iterations", "evaluations", "wall_time_s", "iterations_total",
+    "wall_time_total_s", "gait_file",
 )
 CONTINUATION = ("speed", "stiffness")
 DOMINANCE_RTOL = 1e-3  # a donor must beat a point's CoT by this fraction to trigger the dominance pass
@@ -315,7 +316,10 @@ def _summary(gait, mass: float) -> dict:
             ("positive_actuator_J", "positive_actuator_J"), ("negative_actuator_J", "negative_actuator_J"),
             ("ground_damping_J", "ground_damping_J"), ("impact_loss_J", "impact_loss_J"),
             ("dissipated_J", "dissipated_J"), ("energy_residual_J", "residual_J"))},
-        **{key: gait.solver.get(key) for key in ("iterations", "evaluations", "wall_time_s")},
+        # iterations / wall_time_s: the last optimizer stage; *_total: the whole pipeline (gait files
+        # from before session 7 have no totals: empty cells)
+        **{key: gait.solver.get(key) for key in ("iterations", "evaluations", "wall_time_s", "iterations_total",
+                                                  "wall_time_total_s")},
     }
 
 

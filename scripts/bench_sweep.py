@@ -38,7 +38,7 @@ TARGET_FULL_S = 20 * 60.0
 TARGET_EFFICIENCY = 0.8
 FULL = StudyParameters(grounds=("rigid", "peat"), speeds=parse_speeds("1.8:3.3:0.1"), max_floquet=(1.0,))
 SMALL = StudyParameters(grounds=("rigid",), speeds=(1.8, 1.9, 2.1, 2.2), max_floquet=(1.0,), chain_length=1)
-TIMING = ("wall_time_s", "point_wall_time_s")
+TIMING = ("wall_time_s", "wall_time_total_s", "point_wall_time_s")
 
 
 def timed_run(params: StudyParameters, folder: Path, workers: int) -> dict:

@@ -25,7 +25,7 @@ SWEEP = ["sweep", "--ground", "rigid", "--speeds", SPEEDS, "--max-floquet", "0.9
          "--chain-length", "2", "--no-cold-fallback"]
 PARAMS = StudyParameters(grounds=("rigid",), speeds=(2.0, 2.02, 2.04), max_floquet=(0.9,), max_iterations=5,
                          chain_length=2, cold_fallback=False)
-TIMING = {"wall_time_s", "point_wall_time_s"}
+TIMING = {"wall_time_s", "wall_time_total_s", "point_wall_time_s"}
 
 
 def _cli(*argv, **kw):
@@ -84,6 +84,9 @@ def test_sweep_gaits_pass_check(killed_and_resumed):
         assert abs(float(row["energy_residual_J"])) < 1e-6
         assert float(row["dissipated_J"]) == pytest.approx(
             float(row["positive_actuator_J"]) + float(row["negative_actuator_J"]), rel=1e-5)
+        # the point's whole pipeline next to its last stage
+        assert int(row["iterations_total"]) >= int(row["iterations"]) >= 0
+        assert float(row["wall_time_total_s"]) >= float(row["wall_time_s"]) > 0.0
 
 
 def test_dask_gives_the_same_table_as_the_process_pool(killed_and_resumed, tmp_path):
