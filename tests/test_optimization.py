@@ -57,6 +57,31 @@ def test_jacobian_shared_between_processes_is_identical(robot):
     assert shared.evaluations == serial.evaluations
 
 
+@pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
+def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monkeypatch):
+    """The optimizer's flight segment (FlightArc) against solve_ivp of the same flight: every
+    residual, the CoT and max |Lambda| agree to the ODE's tolerance (rtol 1e-9)."""
+    from hzd_pin import zero_dynamics
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import decision_vector_from_gait
+
+    gait = load_gait(BUNDLED / f"{name}.json")
+    prob = GaitProblem(robot, load_ground("rigid" if name.startswith("rigid") else "peat"), gait.speed,
+                       OptimizationOptions(max_floquet=1.0))
+    x = decision_vector_from_gait(prob, gait)
+    arc = prob.evaluate(x)
+    assert isinstance(arc["segments"][1].sol, zero_dynamics.FlightArc)
+    monkeypatch.setattr(zero_dynamics.Flight, "arc", lambda self, z0, duration: None)
+    prob._cache = {}
+    ode = prob.evaluate(x)
+    assert not isinstance(ode["segments"][1].sol, zero_dynamics.FlightArc)
+    # measured: eq 9e-10 / 9e-9, other rows 8e-9 / 9e-9, CoT 4e-12 / 5e-11 relative, |Lambda| 9e-9 / 1e-9 (rigid / peat)
+    np.testing.assert_allclose(arc["eq"], ode["eq"], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(arc["ineq"][:-1], ode["ineq"][:-1], rtol=0, atol=1e-7)  # the last: h_Lambda
+    assert arc["cot"] == pytest.approx(ode["cot"], rel=1e-9)
+    assert arc["max_abs"] == pytest.approx(ode["max_abs"], abs=5e-8)
+
+
 def test_jacobian_from_the_callers_base_evaluation_is_the_same(robot):
     """jacobians(x, base=evaluate(x)) skips the base re-evaluation (the one-entry cache may hold
     another point) and changes nothing."""
