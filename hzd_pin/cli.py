@@ -159,7 +159,7 @@ def _cmd_optimize(args) -> int:
     save_gait(gait, out)
     print(f"{'wrote' if result.success else 'wrote INFEASIBLE (--keep-best)'} {out}: CoT {gait.cost_of_transport:.4f}, "
           f"step {gait.step_length:.3f} m, t_ssp {gait.t_ssp:.3f} s, t_flight {gait.t_flight:.3f} s, "
-          f"max |Lambda| {gait.floquet['max_abs']:.4f}, {sum(st['iterations'] for st in result.stages)} iterations "
+          f"max |Lambda| {gait.floquet['max_abs']:.4f}, {result.total_iterations} iterations "
           f"in {len(result.stages)} stage(s), {result.total_wall_time:.0f} s")
     return 0 if result.success else 1
 

@@ -642,6 +642,11 @@ class OptimizationResult:
     stages: tuple = ()
     total_wall_time: float = float("nan")
 
+    @property
+    def total_iterations(self) -> int:
+        """Optimizer iterations of all :attr:`stages`."""
+        return sum(stage["iterations"] for stage in self.stages)
+
 
 def _stage(name: str, result: "OptimizationResult") -> dict:
     """One entry of :attr:`OptimizationResult.stages`."""
@@ -1096,7 +1101,7 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
                        "status": "converged" if result.success else "infeasible", "message": str(result.message)})
         if result.stages:  # the whole pipeline of solve(); iterations / wall_time_s above: its last stage
             solver.update({"stages": [dict(stage) for stage in result.stages],
-                           "iterations_total": sum(stage["iterations"] for stage in result.stages),
+                           "iterations_total": result.total_iterations,
                            "wall_time_total_s": result.total_wall_time})
     gait = build_gait(run, step, problem.speed, floquet, solver)
     return gait, step, floquet
@@ -1114,13 +1119,12 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
     :func:`decision_vector_from_gait`.
     """
     started = time.perf_counter()
-    problem, result, before = _solve(robot, ground, speed, options, init, progress)
-    return problem, dataclasses.replace(result, stages=before + result.stages,
-                                        total_wall_time=time.perf_counter() - started)
+    problem, result = _solve(robot, ground, speed, options, init, progress)
+    return problem, dataclasses.replace(result, total_wall_time=time.perf_counter() - started)
 
 
 def _solve(robot, ground, speed: float, options: OptimizationOptions, init, progress):
-    """:func:`solve` without the bookkeeping: ``(problem, result, stages before the result's own)``."""
+    """:func:`solve` without its wall clock."""
     from dataclasses import replace
 
     problem = GaitProblem(robot, ground, speed, options)
@@ -1141,8 +1145,8 @@ def _solve(robot, ground, speed: float, options: OptimizationOptions, init, prog
                 progress({"message": "warm start: restoring feasibility first"
                                      + (" (with the stability bound)" if near else "")})
             x0 = restore_feasibility(problem, x0, progress=progress, keep_floquet=near)
-        return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK), ()
-    before = ()
+        return problem, _bounded_after_free(problem, x0, progress, slack=WARM_FLOQUET_SLACK)
+    before = ()  # the stages of the rigid-ground homotopy
     if problem.kind == "compliant":
         # rigid ground first, then continue to the compliant ground from that gait (measured at
         # 2 m/s on peat: the restoration from the heuristic stalls at violation 0.86 after 25
@@ -1150,7 +1154,8 @@ def _solve(robot, ground, speed: float, options: OptimizationOptions, init, prog
         x0, before = _from_rigid(robot, ground, problem, options, progress)
     else:
         x0 = restore_feasibility(problem, initial_decision_vector(problem), progress=progress)
-    return problem, _bounded_after_free(problem, x0, progress), before
+    result = _bounded_after_free(problem, x0, progress)
+    return problem, replace(result, stages=before + result.stages)
 
 
 def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOptions, progress=None):

@@ -341,33 +341,35 @@ class FlightArc:
     from the same formula (:meth:`Flight.jacobian` integrated, without an integrator).
     Callable like ``solve_ivp``'s dense output: ``arc(t)`` is (6,) or (6, N)."""
 
-    def __init__(self, z0, duration: float, span: float, xi_start: float, A, B, a, b):
+    def __init__(self, z0, duration: float, constraint: VirtualConstraint, A, B, a, b):
         self.z0, self.duration = np.asarray(z0, dtype=float), float(duration)
-        self._span, self._xi0 = span, xi_start
+        self._constraint = constraint  # its phase() is s(x)
         self._A, self._B, self._a, self._b = A, B, a, b  # A, B vanish at s_0
         self.y_end = self(self.duration)
 
     def __call__(self, t):
         x0, z0, theta0, xd, zd, sigma = self.z0
         t = np.asarray(t, dtype=float)
-        s = (x0 + xd * t - self._xi0) / self._span
-        theta = theta0 + sigma * self._span / xd * self._A(s) - self._B(s)
-        return np.array([x0 + xd * t, z0 + zd * t - 0.5 * GRAVITY * t**2, theta,
+        x = x0 + xd * t
+        s = self._constraint.phase(x)
+        theta = theta0 + sigma * self._constraint.span / xd * self._A(s) - self._B(s)
+        return np.array([x, z0 + zd * t - 0.5 * GRAVITY * t**2, theta,
                          np.full_like(t, xd), zd - GRAVITY * t, np.full_like(t, sigma)])
 
     @property
     def phi(self) -> np.ndarray:
         """dz(T)/dz_0, (6, 6)."""
         x0, _, _, xd, _, sigma = self.z0
-        T, span = self.duration, self._span
-        s0, sT = (x0 - self._xi0) / span, (x0 + xd * T - self._xi0) / span
+        T, span = self.duration, self._constraint.span
+        s0, sT = self._constraint.phase(x0), self._constraint.phase(x0 + xd * T)
         k = sigma * span / xd
         a0, aT, bT, b0 = self._a(s0), self._a(sT), self._b(sT), self._b(s0)
+        A_T = self._A(sT)
         Phi = np.eye(6)
         Phi[0, 3] = Phi[1, 4] = T
         Phi[2, 0] = (k * (aT - a0) - (bT - b0)) / span
-        Phi[2, 3] = -sigma * span / xd**2 * self._A(sT) + (k * aT - bT) * T / span
-        Phi[2, 5] = span / xd * self._A(sT)
+        Phi[2, 3] = -sigma * span / xd**2 * A_T + (k * aT - bT) * T / span
+        Phi[2, 5] = span / xd * A_T
         return Phi
 
 
@@ -401,8 +403,6 @@ class Flight(_Phase):
         """The flight from ``z0`` for ``duration`` s in closed form (:class:`FlightArc`), or None
         where it does not apply (CoM speed below MIN_ARC_SPEED, the phase leaves the posture
         table's domain, or the integrands are not resolved at ARC_DEGREE)."""
-        from .posture import PostureTable
-
         z0 = np.asarray(z0, dtype=float)
         xd = float(z0[3])
         vc = self.constraint
@@ -415,7 +415,7 @@ class Flight(_Phase):
         b = _interpolant(s, beta / inertia, s0, sT, ARC_DEGREE)
         if a is None or b is None:
             return None
-        return FlightArc(z0, duration, vc.span, vc.xi_start, a.integ(lbnd=s0), b.integ(lbnd=s0), a, b)
+        return FlightArc(z0, duration, vc, a.integ(lbnd=s0), b.integ(lbnd=s0), a, b)
 
     def com_height(self, z) -> float:
         return float(z[1])
