@@ -125,8 +125,9 @@ def _cmd_optimize(args) -> int:
             print(f"  {info['message']}", file=sys.stderr, flush=True)
             return
         stage = info.get("stage", "optimize")
-        print(f"  [{stage}] iter {info['iteration']:4d}  CoT {info['cot']:.4f}  max violation {info['violation']:.2e}",
-              file=sys.stderr, flush=True)
+        floquet = info.get("max_abs", float("nan"))
+        print(f"  [{stage}] iter {info['iteration']:4d}  CoT {info['cot']:.4f}  max violation {info['violation']:.2e}"
+              + (f"  max |Lambda| {floquet:.4f}" if floquet == floquet else ""), file=sys.stderr, flush=True)
 
     if not 0.0 <= args.min_flight_time <= 0.5:
         raise HzdPinError(f"--min-flight-time must be in [0, 0.5] s, got {args.min_flight_time}")

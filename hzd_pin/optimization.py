@@ -79,6 +79,12 @@ MIN_PHASE_DURATION = 0.02  # s; a phase shorter than this is not a phase of a ru
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h9, h10 as written in the paper (>= 0): the flight feet end on the ground
 FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
+# h_Lambda's Jacobian row needs the fundamental matrix of every perturbed segment (the variational
+# equations: 56 % of a compliant Jacobian).  Where the bound is slack by more than this (in |Lambda|)
+# the row is not recomputed: it keeps its last computed value (zero before the first), the other
+# rows are exact (forward differences of plain segments) and so is h_Lambda's value at every point.
+# Inside the margin, and whenever the bound is violated, the row is computed as before
+FLOQUET_LAZY_MARGIN = 0.05
 # m/s; the landing foot must approach the ground: at zero speed the landing is grazing (the
 # guard's rate vanishes), the saltation matrix is undefined and perturbed steps miss the ground
 MIN_TOUCHDOWN_SPEED = 0.05
@@ -229,6 +235,9 @@ class GaitProblem:
         self._cache: dict = {}
         self._postures = PostureCache()  # the base phases' tables survive a Jacobian sweep
         self.evaluations = 0
+        # h_Lambda's last computed Jacobian row, and how many Jacobians reused it (FLOQUET_LAZY_MARGIN)
+        self._floquet_row: np.ndarray | None = None
+        self.floquet_rows_reused = 0
         m = self.mass
         L = self.layout
         # variable scales (typical sizes) and constraint scales
@@ -299,12 +308,15 @@ class GaitProblem:
         return ssp, flight, both
 
     # -------------------------------------------------------------- segments
-    def _segment(self, run: HybridRunner, which: str, z0, duration: float) -> Segment:
+    def _segment(self, run: HybridRunner, which: str, z0, duration: float, variational: bool | None = None) -> Segment:
+        """One phase for ``duration`` from ``z0``; with its fundamental matrix when ``variational``
+        (default: when the problem has the Floquet bound)."""
         phase = run.ssp if which == "ssp" else run.flight
         method = run.ssp_method if which == "ssp" else self.options.step.flight_method
         if not duration > 0.0:
             return Segment(False, "non-positive phase duration")
-        variational = self.options.max_floquet is not None
+        if variational is None:
+            variational = self.options.max_floquet is not None
         n = phase.dim
         try:
             # the flight in closed form where it applies (exact: no integrator error in its columns)
@@ -496,10 +508,13 @@ class GaitProblem:
         ])
         ineq = np.concatenate([seg_s.samples, seg_f.samples, end_in, impact])
         max_abs = np.nan
-        if self.options.max_floquet is not None:
+        if self.options.max_floquet is not None and (seg_s.phi is None or seg_f.phi is None):
+            ineq = np.append(ineq, np.nan)  # a lazy Jacobian column (see FLOQUET_LAZY_MARGIN)
+        elif self.options.max_floquet is not None:
             try:
-                M = monodromy_from_pieces([run.saltation_landing(seg_f.z_end), seg_s.phi,
-                                           run.saltation_takeoff(seg_s.z_end), seg_f.phi])
+                z_to, phi_s = self._contact_piece(run, seg_s, t_s)
+                M = monodromy_from_pieces([run.saltation_landing(seg_f.z_end), phi_s, run.saltation_takeoff(z_to),
+                                           seg_f.phi])
                 max_abs = floquet_multipliers(M, run.flight(0.0, seg_f.z_end)).max_abs
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
                 return self._failed(f"monodromy: {exc}")
@@ -510,6 +525,61 @@ class GaitProblem:
         return {"ok": True, "message": "ok", "cot": cot, "eq": eq, "ineq": ineq, "step_length": step_length,
                 "max_abs": max_abs,
                 "positive_work": positive, "negative_work": seg_s.negative_work + seg_f.negative_work}
+
+    def _contact_piece(self, run: HybridRunner, seg: Segment, duration: float, newton: int = 4):
+        """``(z, Phi)`` of the part of the SSP segment that is in contact: ``z`` where it meets its
+        take-off guard, ``Phi`` from the touchdown crossing to there.  The monodromy's stance piece
+        and take-off saltation (eq. 15) belong to the guard crossings, which the fixed-duration
+        segment's ends are at only at a feasible point (the stance foot on the surface at
+        touchdown, g3 = 0 at take-off).
+
+        On compliant ground a segment end on the wrong side of the surface runs on the no-contact
+        branch of the force law (the Silva tangential spring is off there), so its Phi and the
+        saltation at its end are those of another vector field: max |Lambda| of the plain ends had
+        kinks at feasible points (measured on the bundled 2.0 m/s peat gait: d|Lambda|/dt_s -13.1
+        forward, -8.46 backward), and the forward-difference Floquet row mixed the two sides.  Here
+        a piece beyond a crossing is cut off on the segment's dense output (Newton on the guard,
+        the contact field continued: :meth:`CompliantStance.left_limit`), and a piece short of one
+        is added by integrating the stance field (in contact) from the segment's end on to it.  On rigid ground the stance continues smoothly past take-off (the foot
+        stays pinned, F_z < 0) and starts at the impact: the segment itself is used."""
+        if self.kind == "rigid":
+            return seg.z_end, seg.phi
+        ssp, n = run.ssp, run.ssp.dim
+
+        def to_guard(z):  # time to the guard's zero along the contact field, to first order
+            rate = float(ssp.takeoff_guard_gradient(z) @ ssp.left_limit(z))
+            return -ssp.takeoff_guard(z) / rate if rate != 0.0 else 0.0
+
+        def crossing(t):  # Newton on the guard along the dense output, from t
+            for _ in range(newton):
+                t = min(max(t, 0.0), duration)
+                t += to_guard(seg.sol(t)[:n])
+            y = seg.sol(min(max(t, 0.0), duration))
+            return y[:n], y[n:].reshape(n, n)
+
+        def extended(z, dt):  # the stance field (in contact) integrated from z for dt (< 0: backwards)
+            sol = run.integrate_phase(ssp, z, dt, run.ssp_method, True)
+            if sol.status != 0:
+                raise ArithmeticError(f"extending the stance segment to its guard: {sol.message}")
+            return sol.y[:n, -1], sol.y[n:, -1].reshape(n, n)
+
+        # take-off: the guard falls through 0 (dt > 0: not there yet, dt < 0: past it)
+        dt = to_guard(seg.z_end)
+        if dt > 0.0:
+            z_to, E = extended(seg.z_end, dt)
+            phi = E @ seg.phi
+        elif dt < 0.0:
+            z_to, phi = crossing(duration + dt)
+        else:
+            z_to, phi = seg.z_end, seg.phi
+        # touchdown: the guard rises through 0 (dt > 0: the segment starts above the surface)
+        z0 = seg.sol(0.0)[:n]
+        dt = to_guard(z0)
+        if dt > 0.0:
+            phi = np.linalg.solve(crossing(dt)[1].T, phi.T).T  # Phi(T) Phi(t_c)^-1
+        elif dt < 0.0:
+            phi = np.linalg.solve(extended(z0, dt)[1].T, phi.T).T  # Phi(T) Phi(0 -> t_c)^-1, t_c < 0
+        return z_to, phi
 
     def _invariance(self, run: HybridRunner, z_s_end, z_f0, z_f_end, z_s0):
         """Hybrid invariance residuals (16, scaled) and the impact/touchdown inequalities."""
@@ -555,9 +625,23 @@ class GaitProblem:
         x = np.asarray(x, dtype=float)
         base = self.evaluate(x) if base is None else base
         n = self.layout.size
+        bound = self.options.max_floquet
+        # far inside the stability bound h_Lambda's row is reused (FLOQUET_LAZY_MARGIN): the
+        # perturbed segments then need no fundamental matrices
+        lazy = bool(bound is not None and base["ok"] and bound - base["max_abs"] > FLOQUET_LAZY_MARGIN)
+        if lazy:
+            # the differences are taken against plain segments too (the variational integration
+            # takes other steps: its end state differs by ~rtol, a bias of rtol / h in every column)
+            L = self.layout
+            plain = self.evaluate(x, segments=lambda run: (self._segment(run, "ssp", x[L.z_ssp], x[L.t_ssp], False),
+                                                           self._segment(run, "flight", x[L.z_flight],
+                                                                         x[L.t_flight], False)))
+            lazy = plain["ok"]
+            base = plain if lazy else base
+        variational = bound is not None and not lazy
         workers = min(self.options.jacobian_workers, n) if base["ok"] and _CAN_FORK else 1
         if workers <= 1:
-            columns = self._columns(x, base, range(n))
+            columns = self._columns(x, base, range(n), variational)
         else:
             # the SSP columns re-integrate the stiff phase (~10x the cost of a flight column):
             # deal each block out in turn so that every process gets its share of both
@@ -565,11 +649,11 @@ class GaitProblem:
             order = np.concatenate([ssp, flight, both])
             shares = [order[k::workers] for k in range(workers)]
             global _FORK_TASK
-            _FORK_TASK = (self, x, base)  # inherited by the forked children
+            _FORK_TASK = (self, x, base, variational)  # inherited by the forked children
             try:
                 with multiprocessing.get_context("fork").Pool(workers - 1) as pool:
                     pending = pool.map_async(_columns_in_fork, shares[1:])
-                    columns = self._columns(x, base, shares[0])
+                    columns = self._columns(x, base, shares[0], variational)
                     for part in pending.get():
                         columns.update(part)
             finally:
@@ -578,11 +662,17 @@ class GaitProblem:
         g = np.array([columns[i][0] for i in range(n)])
         Je = np.column_stack([columns[i][1] for i in range(n)])
         Ji = np.column_stack([columns[i][2] for i in range(n)])
+        if lazy:
+            Ji[-1] = 0.0 if self._floquet_row is None else self._floquet_row
+            self.floquet_rows_reused += 1
+        elif bound is not None and base["ok"]:
+            self._floquet_row = Ji[-1].copy()
         return g, Je, Ji
 
-    def _columns(self, x, base, indices) -> dict:
+    def _columns(self, x, base, indices, variational: bool | None = None) -> dict:
         """``{i: (dCoT/dx_i, deq/dx_i, dineq/dx_i)}`` by forward differences; a variable of one
-        shooting block re-integrates only that block's segment."""
+        shooting block re-integrates only that block's segment (with its fundamental matrix when
+        ``variational``; without it h_Lambda's entries are NaN)."""
         L = self.layout
         ssp_vars, flight_vars, _ = self.blocks()
         seg_s0, seg_f0 = base["segments"] if base["segments"] else (None, None)
@@ -594,14 +684,14 @@ class GaitProblem:
             xp[i] += h
             if base["ok"] and i in ssp_vars:
                 out = self.evaluate(xp, segments=lambda run, xp=xp: (
-                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp]), seg_f0))
+                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational), seg_f0))
             elif base["ok"] and i in flight_vars:
                 out = self.evaluate(xp, segments=lambda run, xp=xp: (
-                    seg_s0, self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight])))
+                    seg_s0, self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
             else:
                 out = self.evaluate(xp, segments=lambda run, xp=xp: (
-                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp]),
-                    self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight])))
+                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational),
+                    self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
             out_columns[i] = ((out["cot"] - base["cot"]) / h, (out["eq"] - base["eq"]) / h,
                               (out["ineq"] - base["ineq"]) / h)
         return out_columns
@@ -619,8 +709,8 @@ def available_cores() -> int:
 
 def _columns_in_fork(indices) -> dict:
     """A forked child's share of :meth:`GaitProblem.jacobians` (the problem is inherited, not pickled)."""
-    problem, x, base = _FORK_TASK
-    return problem._columns(x, base, indices)
+    problem, x, base, variational = _FORK_TASK
+    return problem._columns(x, base, indices, variational)
 
 
 @dataclass
@@ -831,7 +921,8 @@ def restore_feasibility(problem: GaitProblem, x0, max_iterations: int = 60, prog
     history = [viol]
     for iteration in range(1, max_iterations + 1):
         if progress is not None:
-            progress({"iteration": iteration, "stage": "feasibility", "violation": viol, "cot": out["cot"]})
+            progress({"iteration": iteration, "stage": "feasibility", "violation": viol, "cot": out["cot"],
+                      "max_abs": float(out.get("max_abs", np.nan))})
         if viol <= tolerance or not out["ok"]:
             break
         if jac_y is None or not np.array_equal(jac_y, y):  # after a failed line search: same point
@@ -947,7 +1038,7 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
         viol = _max_violation(out)
         if progress is not None:
             progress({"iteration": state["iteration"], "cot": out["cot"], "violation": viol,
-                      "time": time.perf_counter() - t0})
+                      "max_abs": float(out.get("max_abs", np.nan)), "time": time.perf_counter() - t0})
         history.append((out["cot"], viol))
         if viol <= BEST_VIOLATION and out["cot"] < best["cot"]:
             best.update(cot=out["cot"], y=np.array(y, dtype=float))
@@ -1093,7 +1184,10 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
               "swing_clearance_m": problem.options.swing_clearance,
               "min_flight_time_s": problem.options.min_flight_time,
               "objective_scale": problem.options.objective_scale,
-              "derivatives": "forward differences, block-sparse over the two shooting segments",
+              "derivatives": "forward differences, block-sparse over the two shooting segments"
+                             + ("" if problem.options.max_floquet is None else
+                                f"; the h_Lambda row reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
+                                "below its bound"),
               "package_version": __version__}
     if result is not None:
         solver.update({"iterations": result.iterations, "evaluations": result.evaluations,

@@ -193,8 +193,12 @@ class HybridRunner:
     def saltation_landing(self, z_f_minus) -> np.ndarray:
         """C_LD at the landing state (includes the impact Jacobian on rigid ground)."""
         z_s, D, _ = self._landing(self.flight, z_f_minus)
-        return saltation_matrix(D, self.flight(0.0, z_f_minus), self.ssp(0.0, z_s),
-                                self.flight.landing_guard_gradient(z_f_minus))
+        # the stance field as the limit from inside the contact: the landing state's foot is on the
+        # surface only to round-off (or, in the optimizer's unconverged iterates, only as far as
+        # hybrid invariance holds), and the no-contact branch above it has no tangential spring --
+        # measured: with it the optimizer's Floquet row jumped between the two branches
+        f_plus = self.ssp.left_limit(z_s) if hasattr(self.ssp, "left_limit") else self.ssp(0.0, z_s)
+        return saltation_matrix(D, self.flight(0.0, z_f_minus), f_plus, self.flight.landing_guard_gradient(z_f_minus))
 
     def touchdown_state(self, theta: float, xdot: float, zdot: float, theta_dot: float = 0.0) -> np.ndarray:
         """Compliant z_s+ with the stance foot exactly at the touchdown point (x = 0, z = 0).

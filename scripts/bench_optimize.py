@@ -11,6 +11,9 @@ Cases, each at 2.0 m/s with max |Lambda| <= 1.0, exactly the pipeline of ``hzd-p
 * ``compliant_warm``  peat warm-started from the neighbouring 2.1 m/s compliant gait (target <= 20 s).
   The 2.1 m/s gait is made first (untimed) by a warm start from ``gaits/compliant_2.0.json``.
 
+``--lazy-margin M`` sets ``hzd_pin.optimization.FLOQUET_LAZY_MARGIN`` (default 0.05; ``inf``: the
+h_Lambda row is computed in every Jacobian, as before session 8) for paired comparisons.
+
 ``--jobs N`` runs every optimization with N processes sharing each Jacobian (``hzd-pin optimize
 --jobs``; default 1).  ``--jacobian`` first prints the per-Jacobian table: one finite-difference
 Jacobian at the bundled 2.0 m/s gait of each ground (with the Floquet row), 1 process vs N,
@@ -92,7 +95,13 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
     parser.add_argument("--jobs", type=int, default=1, help="processes sharing each Jacobian (default 1)")
     parser.add_argument("--jacobian", action="store_true", help="first the per-Jacobian table (1 vs --jobs)")
+    parser.add_argument("--lazy-margin", type=float, default=None,
+                        help="FLOQUET_LAZY_MARGIN for this run (inf: the h_Lambda row in every Jacobian)")
     args = parser.parse_args(argv)
+    if args.lazy_margin is not None:
+        from hzd_pin import optimization
+
+        optimization.FLOQUET_LAZY_MARGIN = args.lazy_margin
     cases = [c for c in args.cases.split(",") if c]
     unknown = set(cases) - set(TARGETS)
     if unknown:
@@ -116,7 +125,10 @@ def main(argv=None) -> int:
         times = [r["wall_time_s"] for r in runs]
         rows.append({"case": case, "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
                      "all_converged": all(r["success"] for r in runs), "target_s": TARGETS[case], **runs[-1]})
-    print(f"gait optimization at {SPEED} m/s, max |Lambda| <= {BOUND}, median of {args.repeats}")
+    from hzd_pin.optimization import FLOQUET_LAZY_MARGIN
+
+    print(f"gait optimization at {SPEED} m/s, max |Lambda| <= {BOUND}, median of {args.repeats}, "
+          f"FLOQUET_LAZY_MARGIN {FLOQUET_LAZY_MARGIN}")
     print("| case | median s | min s | max s | converged | CoT | max abs Lambda | iterations | target s | median / target |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

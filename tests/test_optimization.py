@@ -82,6 +82,73 @@ def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monke
     assert arc["max_abs"] == pytest.approx(ode["max_abs"], abs=5e-8)
 
 
+def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
+    """FLOQUET_LAZY_MARGIN: slack by more than the margin, the Jacobian's h_Lambda row is the last
+    computed one and every other row is exactly the Jacobian without the stability constraint (plain
+    segments, no fundamental matrices); within the margin the row is computed afresh."""
+    from hzd_pin import optimization
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import decision_vector_from_gait
+
+    gait = load_gait(BUNDLED / "compliant_2.0.json")  # max |Lambda| 0.976
+    options = OptimizationOptions(max_floquet=1.1)
+    prob = GaitProblem(robot, load_ground("peat"), gait.speed, options)
+    x = decision_vector_from_gait(prob, gait)
+    slack = 1.1 - prob.evaluate(x)["max_abs"]
+    assert 0.1 < slack < 0.2
+    monkeypatch.setattr(optimization, "FLOQUET_LAZY_MARGIN", 2 * slack)  # within the margin: computed
+    g, Je, Ji = prob.jacobians(x)
+    assert prob.floquet_rows_reused == 0 and np.all(np.isfinite(Ji[-1])) and np.abs(Ji[-1]).max() > 0
+    # the row against a forward difference with a 10x smaller step (not a central one: the gait
+    # sits on its take-off guard, where max |Lambda| of the fixed-duration segments has a kink --
+    # measured d|Lambda|/d alpha_ssp[0, 3]: 1.453 forward, 1.740 backward, for steps 1e-4 .. 1e-6)
+    i = 3
+    h = 0.1 * FD_RELATIVE_STEP * max(abs(x[i]), prob.x_scale[i])
+    xp = x.copy()
+    xp[i] += h
+    forward = -(prob.evaluate(xp)["max_abs"] - prob.evaluate(x)["max_abs"]) / h / optimization.FLOQUET_SCALE
+    assert Ji[-1, i] == pytest.approx(forward, rel=2e-3)
+    monkeypatch.setattr(optimization, "FLOQUET_LAZY_MARGIN", 0.5 * slack)  # far inside: reused
+    free = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions())
+    g_free, Je_free, Ji_free = free.jacobians(x)
+    for workers in (1, 2):
+        lazy = GaitProblem(robot, load_ground("peat"), gait.speed,
+                           OptimizationOptions(max_floquet=1.1, jacobian_workers=workers))
+        lazy._floquet_row = Ji[-1].copy()
+        g2, Je2, Ji2 = lazy.jacobians(x)
+        assert lazy.floquet_rows_reused == 1
+        assert np.array_equal(Ji2[-1], Ji[-1])
+        assert np.array_equal(g2, g_free) and np.array_equal(Je2, Je_free) and np.array_equal(Ji2[:-1], Ji_free)
+    fresh = GaitProblem(robot, load_ground("peat"), gait.speed, options)
+    assert np.array_equal(fresh.jacobians(x)[2][-1], np.zeros(len(x)))  # nothing computed yet: zero
+
+
+@pytest.mark.parametrize("which", ["alpha_ssp[0, 3]", "z_ssp[0]", "t_ssp"])
+def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
+    """max |Lambda| of the shooting segments on compliant ground is differentiable at a feasible
+    point: forward and backward differences agree.  The segments' ends lie on the contact guards
+    only at feasibility; before GaitProblem._contact_piece (and the contact-side field in the
+    landing saltation) the monodromy used the ends themselves and had kinks there -- measured
+    forward / backward: alpha_ssp[0, 3] 1.45 / 1.74, z_ssp[0] 13.7 / 8.0, t_ssp -13.1 / -8.5."""
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import decision_vector_from_gait
+
+    gait = load_gait(BUNDLED / "compliant_2.0.json")
+    prob = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions(max_floquet=1.1))
+    L = prob.layout
+    i = {"alpha_ssp[0, 3]": 3, "z_ssp[0]": L.z_ssp.start, "t_ssp": L.t_ssp}[which]
+    x = decision_vector_from_gait(prob, gait)
+    h = 1e-5 * max(abs(x[i]), prob.x_scale[i])
+    xp, xm = x.copy(), x.copy()
+    xp[i] += h
+    xm[i] -= h
+    base, plus, minus = (prob.evaluate(y)["max_abs"] for y in (x, xp, xm))
+    forward, backward = (plus - base) / h, (base - minus) / h
+    # measured now: 2.2624 / 2.2619, 7.065 / 7.126, 1e-5 / 2e-4 (the stance ends where the segment
+    # ends: t_ssp moves only the part beyond the guard)
+    assert abs(forward - backward) <= 0.02 * max(abs(forward), abs(backward)) + 0.01, (forward, backward)
+
+
 def test_jacobian_from_the_callers_base_evaluation_is_the_same(robot):
     """jacobians(x, base=evaluate(x)) skips the base re-evaluation (the one-entry cache may hold
     another point) and changes nothing."""
