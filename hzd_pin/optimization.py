@@ -83,7 +83,9 @@ FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
 # equations: 56 % of a compliant Jacobian).  Where the bound is slack by more than this (in |Lambda|)
 # the row is not recomputed: it keeps its last computed value (zero before the first), the other
 # rows are exact (forward differences of plain segments) and so is h_Lambda's value at every point.
-# Inside the margin, and whenever the bound is violated, the row is computed as before
+# Inside the margin, and whenever the bound is violated, the row is computed as before.  Compliant
+# ground only: the rigid stance's Phi is 2 x 2 and the row ~10 % of a Jacobian (measured 1.87 vs
+# 1.70 s), not worth a path through stale rows
 FLOQUET_LAZY_MARGIN = 0.05
 # m/s; the landing foot must approach the ground: at zero speed the landing is grazing (the
 # guard's rate vanishes), the saltation matrix is undefined and perturbed steps miss the ground
@@ -540,8 +542,9 @@ class GaitProblem:
         forward, -8.46 backward), and the forward-difference Floquet row mixed the two sides.  Here
         a piece beyond a crossing is cut off on the segment's dense output (Newton on the guard,
         the contact field continued: :meth:`CompliantStance.left_limit`), and a piece short of one
-        is added by integrating the stance field (in contact) from the segment's end on to it.  On rigid ground the stance continues smoothly past take-off (the foot
-        stays pinned, F_z < 0) and starts at the impact: the segment itself is used."""
+        is added by integrating the stance field (in contact) from the segment's end on to it.
+        On rigid ground the stance continues smoothly past take-off (the foot stays pinned,
+        F_z < 0) and starts at the impact: the segment itself is used."""
         if self.kind == "rigid":
             return seg.z_end, seg.phi
         ssp, n = run.ssp, run.ssp.dim
@@ -628,7 +631,8 @@ class GaitProblem:
         bound = self.options.max_floquet
         # far inside the stability bound h_Lambda's row is reused (FLOQUET_LAZY_MARGIN): the
         # perturbed segments then need no fundamental matrices
-        lazy = bool(bound is not None and base["ok"] and bound - base["max_abs"] > FLOQUET_LAZY_MARGIN)
+        lazy = bool(bound is not None and self.kind == "compliant" and base["ok"]
+                    and bound - base["max_abs"] > FLOQUET_LAZY_MARGIN)
         if lazy:
             # the differences are taken against plain segments too (the variational integration
             # takes other steps: its end state differs by ~rtol, a bias of rtol / h in every column)
@@ -1185,7 +1189,7 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
               "min_flight_time_s": problem.options.min_flight_time,
               "objective_scale": problem.options.objective_scale,
               "derivatives": "forward differences, block-sparse over the two shooting segments"
-                             + ("" if problem.options.max_floquet is None else
+                             + ("" if problem.options.max_floquet is None or problem.kind == "rigid" else
                                 f"; the h_Lambda row reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
                                 "below its bound"),
               "package_version": __version__}

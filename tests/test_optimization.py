@@ -121,6 +121,11 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
         assert np.array_equal(g2, g_free) and np.array_equal(Je2, Je_free) and np.array_equal(Ji2[:-1], Ji_free)
     fresh = GaitProblem(robot, load_ground("peat"), gait.speed, options)
     assert np.array_equal(fresh.jacobians(x)[2][-1], np.zeros(len(x)))  # nothing computed yet: zero
+    rigid_gait = load_gait(BUNDLED / "rigid_2.0.json")  # on rigid ground the row is always computed
+    rigid = GaitProblem(robot, load_ground("rigid"), rigid_gait.speed, options)
+    x = decision_vector_from_gait(rigid, rigid_gait)
+    assert 1.1 - rigid.evaluate(x)["max_abs"] > 0.5 * slack
+    assert np.abs(rigid.jacobians(x)[2][-1]).max() > 0 and rigid.floquet_rows_reused == 0
 
 
 @pytest.mark.parametrize("which", ["alpha_ssp[0, 3]", "z_ssp[0]", "t_ssp"])
