@@ -47,6 +47,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import expm
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
 from .floquet import floquet_multipliers, monodromy_from_pieces
@@ -515,9 +516,9 @@ class GaitProblem:
         elif self.options.max_floquet is not None:
             try:
                 z_to, phi_s = self._contact_piece(run, seg_s, t_s)
-                M = monodromy_from_pieces([run.saltation_landing(seg_f.z_end), phi_s, run.saltation_takeoff(z_to),
-                                           seg_f.phi])
-                max_abs = floquet_multipliers(M, run.flight(0.0, seg_f.z_end)).max_abs
+                z_ld, phi_f = self._landing_piece(run, seg_f)
+                M = monodromy_from_pieces([run.saltation_landing(z_ld), phi_s, run.saltation_takeoff(z_to), phi_f])
+                max_abs = floquet_multipliers(M, run.flight(0.0, z_ld)).max_abs
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
                 return self._failed(f"monodromy: {exc}")
             bound = self.options.max_floquet - self.options.floquet_backoff
@@ -583,6 +584,29 @@ class GaitProblem:
         elif dt < 0.0:
             phi = np.linalg.solve(extended(z0, dt)[1].T, phi.T).T  # Phi(T) Phi(0 -> t_c)^-1, t_c < 0
         return z_to, phi
+
+    def _landing_piece(self, run: HybridRunner, seg: Segment):
+        """``(z, Phi)`` of the flight segment carried on (or back) to its landing guard, the swing
+        foot at z = 0, where the landing saltation belongs (see :meth:`_contact_piece`).
+
+        The flight field is smooth through the surface, but the landing state is not: a flight
+        that ends below the surface lands with the foot already in the ground, where the normal
+        law's ``F_z ~ dz^nu`` (nu = 1.14 on peat: a slope ``dz^0.14`` that vanishes only very
+        slowly) enters the saltation, and one that ends above it lands at ``F_z = 0`` --
+        measured on the bundled peat gait, d|Lambda|/dt_f -188 forward, -248 backward.  The flight
+        is smooth, so one second-order Taylor step to the guard's zero suffices (``z + f dt +
+        J f dt^2 / 2``, ``expm(J dt) Phi``; the guard is then zero to O(dt^2)).  Rigid ground: the
+        impact map is smooth in the flight's end state, the end itself is used."""
+        if self.kind == "rigid":
+            return seg.z_end, seg.phi
+        flight, z = run.flight, seg.z_end
+        f = flight(0.0, z)
+        rate = float(flight.landing_guard_gradient(z) @ f)
+        if not rate < 0.0:  # not descending: no crossing to go to
+            return z, seg.phi
+        dt = -flight.landing_guard(z) / rate
+        J = flight.jacobian(0.0, z)
+        return z + f * dt + 0.5 * (J @ f) * dt**2, expm(J * dt) @ seg.phi
 
     def _invariance(self, run: HybridRunner, z_s_end, z_f0, z_f_end, z_s0):
         """Hybrid invariance residuals (16, scaled) and the impact/touchdown inequalities."""

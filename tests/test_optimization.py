@@ -128,20 +128,22 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
     assert np.abs(rigid.jacobians(x)[2][-1]).max() > 0 and rigid.floquet_rows_reused == 0
 
 
-@pytest.mark.parametrize("which", ["alpha_ssp[0, 3]", "z_ssp[0]", "t_ssp"])
+@pytest.mark.parametrize("which", ["alpha_ssp[0, 3]", "z_ssp[0]", "t_ssp", "z_flight[2]", "t_flight"])
 def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
     """max |Lambda| of the shooting segments on compliant ground is differentiable at a feasible
     point: forward and backward differences agree.  The segments' ends lie on the contact guards
-    only at feasibility; before GaitProblem._contact_piece (and the contact-side field in the
-    landing saltation) the monodromy used the ends themselves and had kinks there -- measured
-    forward / backward: alpha_ssp[0, 3] 1.45 / 1.74, z_ssp[0] 13.7 / 8.0, t_ssp -13.1 / -8.5."""
+    only at feasibility; before GaitProblem._contact_piece / _landing_piece (and the contact-side
+    field in the landing saltation) the monodromy used the ends themselves and had kinks there --
+    measured forward / backward: alpha_ssp[0, 3] 1.45 / 1.74, z_ssp[0] 13.7 / 8.0, t_ssp -13.1 /
+    -8.5, z_flight[2] -312 / -326, t_flight -188 / -248."""
     from hzd_pin.gait import load_gait
     from hzd_pin.optimization import decision_vector_from_gait
 
     gait = load_gait(BUNDLED / "compliant_2.0.json")
     prob = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions(max_floquet=1.1))
     L = prob.layout
-    i = {"alpha_ssp[0, 3]": 3, "z_ssp[0]": L.z_ssp.start, "t_ssp": L.t_ssp}[which]
+    i = {"alpha_ssp[0, 3]": 3, "z_ssp[0]": L.z_ssp.start, "t_ssp": L.t_ssp, "z_flight[2]": L.z_flight.start + 2,
+         "t_flight": L.t_flight}[which]
     x = decision_vector_from_gait(prob, gait)
     h = 1e-5 * max(abs(x[i]), prob.x_scale[i])
     xp, xm = x.copy(), x.copy()
@@ -149,8 +151,8 @@ def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
     xm[i] -= h
     base, plus, minus = (prob.evaluate(y)["max_abs"] for y in (x, xp, xm))
     forward, backward = (plus - base) / h, (base - minus) / h
-    # measured now: 2.2624 / 2.2619, 7.065 / 7.126, 1e-5 / 2e-4 (the stance ends where the segment
-    # ends: t_ssp moves only the part beyond the guard)
+    # measured now: 2.2624 / 2.2619, 7.065 / 7.126, 1e-5 / 2e-4 (t_ssp moves only the part of the
+    # stance segment beyond the guard), z_flight[2] and t_flight: printed by the assertion
     assert abs(forward - backward) <= 0.02 * max(abs(forward), abs(backward)) + 0.01, (forward, backward)
 
 
