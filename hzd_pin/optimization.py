@@ -517,7 +517,8 @@ class GaitProblem:
             try:
                 z_to, phi_s = self._contact_piece(run, seg_s, t_s)
                 z_ld, phi_f = self._landing_piece(run, seg_f)
-                M = monodromy_from_pieces([run.saltation_landing(z_ld), phi_s, run.saltation_takeoff(z_to), phi_f])
+                M = monodromy_from_pieces([run.saltation_landing(z_ld, surface=True), phi_s, run.saltation_takeoff(z_to),
+                                           phi_f])
                 max_abs = floquet_multipliers(M, run.flight(0.0, z_ld)).max_abs
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
                 return self._failed(f"monodromy: {exc}")

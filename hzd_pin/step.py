@@ -190,14 +190,21 @@ class HybridRunner:
         return saltation_matrix(D, f_minus, self.flight(0.0, z_f),
                                 self.ssp.takeoff_guard_gradient(z_s_minus))
 
-    def saltation_landing(self, z_f_minus) -> np.ndarray:
-        """C_LD at the landing state (includes the impact Jacobian on rigid ground)."""
+    def saltation_landing(self, z_f_minus, surface: bool = False) -> np.ndarray:
+        """C_LD at the landing state (includes the impact Jacobian on rigid ground).
+
+        Compliant ground: the stance field as the limit from inside the contact (above the
+        surface the no-contact branch has no tangential spring; a landing state's foot is there
+        to round-off).  ``surface``: with the foot's force *on* the surface whatever the landing
+        state's penetration (:meth:`CompliantStance.surface_limit`) -- the optimizer's smooth
+        extension off hybrid invariance, equal where the landing puts the foot on the surface;
+        an orbit that lands with the foot in the ground (hybrid invariance not imposed, like
+        the test fixtures') needs the actual field, the default."""
         z_s, D, _ = self._landing(self.flight, z_f_minus)
-        # the stance field as the limit from inside the contact: the landing state's foot is on the
-        # surface only to round-off (or, in the optimizer's unconverged iterates, only as far as
-        # hybrid invariance holds), and the no-contact branch above it has no tangential spring --
-        # measured: with it the optimizer's Floquet row jumped between the two branches
-        f_plus = self.ssp.left_limit(z_s) if hasattr(self.ssp, "left_limit") else self.ssp(0.0, z_s)
+        if surface and hasattr(self.ssp, "surface_limit"):
+            f_plus = self.ssp.surface_limit(z_s)
+        else:
+            f_plus = self.ssp.left_limit(z_s) if hasattr(self.ssp, "left_limit") else self.ssp(0.0, z_s)
         return saltation_matrix(D, self.flight(0.0, z_f_minus), f_plus, self.flight.landing_guard_gradient(z_f_minus))
 
     def touchdown_state(self, theta: float, xdot: float, zdot: float, theta_dot: float = 0.0) -> np.ndarray:

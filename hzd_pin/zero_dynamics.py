@@ -211,6 +211,22 @@ class CompliantStance(_Phase):
         m = self.mass
         return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
 
+    def surface_limit(self, z) -> np.ndarray:
+        """f at z with the foot on the surface (the laws at dz -> 0+, the actual rates) whatever
+        its penetration: the field at the instant of touchdown.  A landing state's foot is on the
+        surface only as far as hybrid invariance holds (the stance posture places it); with the
+        force of its actual penetration, ``F_z ~ dz^nu`` (nu = 1.14 on peat), the landing
+        saltation had a kink at every feasible point -- this is smooth in z.  (A damped linear
+        normal law keeps its ``c dz_dot`` here: the right limit at touchdown.)"""
+        from .ground import SURFACE_LIMIT_DZ
+
+        c = self.contact(z)
+        dx, _, dx_dot, dz_dot = c.deformation
+        fx = float(self.ground.tangential(dx, SURFACE_LIMIT_DZ, dx_dot))
+        fz = float(self.ground.normal(SURFACE_LIMIT_DZ, dz_dot))
+        m = self.mass
+        return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
+
     def __call__(self, t, z) -> np.ndarray:
         c = self.contact(z)
         fx, fz = c.force

@@ -132,10 +132,11 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
 def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
     """max |Lambda| of the shooting segments on compliant ground is differentiable at a feasible
     point: forward and backward differences agree.  The segments' ends lie on the contact guards
-    only at feasibility; before GaitProblem._contact_piece / _landing_piece (and the contact-side
-    field in the landing saltation) the monodromy used the ends themselves and had kinks there --
+    only at feasibility; before GaitProblem._contact_piece / _landing_piece (and the field with the
+    foot on the surface in the landing saltation) the monodromy used the ends themselves and had
+    kinks there --
     measured forward / backward: alpha_ssp[0, 3] 1.45 / 1.74, z_ssp[0] 13.7 / 8.0, t_ssp -13.1 /
-    -8.5, z_flight[2] -312 / -326, t_flight -188 / -248."""
+    -8.5, z_flight[2] 3.12 / 3.26, t_flight 1.88 / 2.48 (the sign was wrong too: now -2.47)."""
     from hzd_pin.gait import load_gait
     from hzd_pin.optimization import decision_vector_from_gait
 
@@ -151,8 +152,8 @@ def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
     xm[i] -= h
     base, plus, minus = (prob.evaluate(y)["max_abs"] for y in (x, xp, xm))
     forward, backward = (plus - base) / h, (base - minus) / h
-    # measured now: 2.2624 / 2.2619, 7.065 / 7.126, 1e-5 / 2e-4 (t_ssp moves only the part of the
-    # stance segment beyond the guard), z_flight[2] and t_flight: printed by the assertion
+    # measured now (h 3e-5): 2.2630 / 2.2611, 7.0628 / 7.0654, 4e-5 / 1.4e-3 (t_ssp moves only the
+    # part of the stance segment beyond the guard), 2.4144 / 2.4123 (scaled row -241), -2.4727 / -2.4791
     assert abs(forward - backward) <= 0.02 * max(abs(forward), abs(backward)) + 0.01, (forward, backward)
 
 
