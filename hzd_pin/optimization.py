@@ -594,7 +594,7 @@ class GaitProblem:
         that ends below the surface lands with the foot already in the ground, where the normal
         law's ``F_z ~ dz^nu`` (nu = 1.14 on peat: a slope ``dz^0.14`` that vanishes only very
         slowly) enters the saltation, and one that ends above it lands at ``F_z = 0`` --
-        measured on the bundled peat gait, d|Lambda|/dt_f -188 forward, -248 backward.  The flight
+        measured on the bundled peat gait, d|Lambda|/dt_f +1.88 forward, +2.48 backward (now -2.47).  The flight
         is smooth, so one second-order Taylor step to the guard's zero suffices (``z + f dt +
         J f dt^2 / 2``, ``expm(J dt) Phi``; the guard is then zero to O(dt^2)).  Rigid ground: the
         impact map is smooth in the flight's end state, the end itself is used."""

@@ -208,8 +208,7 @@ class CompliantStance(_Phase):
         fx, fz = c.force
         if c.deformation[1] <= 0.0:
             fx, fz = self.ground.surface_force(c.deformation[0], c.deformation[2])
-        m = self.mass
-        return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
+        return self._field(z, c, fx, fz)
 
     def surface_limit(self, z) -> np.ndarray:
         """f at z with the foot on the surface (the laws at dz -> 0+, the actual rates) whatever
@@ -224,6 +223,10 @@ class CompliantStance(_Phase):
         dx, _, dx_dot, dz_dot = c.deformation
         fx = float(self.ground.tangential(dx, SURFACE_LIMIT_DZ, dx_dot))
         fz = float(self.ground.normal(SURFACE_LIMIT_DZ, dz_dot))
+        return self._field(z, c, fx, fz)
+
+    def _field(self, z, c: ContactState, fx: float, fz: float) -> np.ndarray:
+        """Eq. (13)'s right-hand side at z for the stance-foot force (fx, fz)."""
         m = self.mass
         return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
 
