@@ -154,6 +154,43 @@ DEFAULT_METHODS = {
 }
 # exceptions of a solve at a state where the closed loop is undefined (singular decoupling matrix)
 ERRORS_AS_FAILURES = (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError)
+# dense-output samples per segment scanned for an event the integrator stepped over (_stepped_over)
+EVENT_SCAN = 200
+
+
+def _stepped_over(sol, funs, t0: float):
+    """The earliest terminal-event crossing of a segment that solve_ivp stepped over, or None.
+
+    solve_ivp sees an event only as a sign change between the ends of a step, so a function
+    that crosses zero and comes back within one step goes unseen -- a foot that dips into the
+    ground and lifts again at landing (measured in :mod:`hzd_pin.step` on a stiffened peat: 66 um
+    for 2.3 ms, stepped over at rtol 1e-12; ``step._first_guard_crossing`` is the reduced model's
+    version of this).  Every function is sampled (in time order: the masked guards arm as they
+    did in the integration) at EVENT_SCAN points of the dense output up to the first detected
+    event (or the segment's end); the earliest downward crossing (the events' direction) before
+    the detected one is located by Brent's method.  Returns ``(t, k, y)``: time, index in
+    ``funs``, state.  A dip shorter than 1/EVENT_SCAN of the segment can still be missed."""
+    from scipy.optimize import brentq
+
+    detected = [(float(te[0]), k) for k, te in enumerate(sol.t_events) if len(te)]
+    t_hi = min(detected)[0] if detected else float(sol.t[-1])
+    times = np.linspace(t0, t_hi, EVENT_SCAN + 1)[1:]
+    if t_hi <= t0 or times.size < 2:
+        return None
+    values = np.array([[f(t, y) for f in funs] for t, y in zip(times, sol.sol(times).T)])
+    earliest = None
+    for k in range(len(funs)):
+        down = np.flatnonzero((values[:-1, k] > 0.0) & (values[1:, k] <= 0.0))
+        if down.size and (earliest is None or down[0] < earliest[0]):
+            earliest = (down[0], k)
+    if earliest is None:
+        return None
+    j, k = earliest
+    lo, hi = times[j], times[j + 1]
+    if detected and hi >= t_hi:
+        return None  # the last interval ends at the detected event: that is the one found
+    t_cross = brentq(lambda t: funs[k](t, sol.sol(t)), lo, hi, xtol=1e-14)
+    return t_cross, k, sol.sol(t_cross)
 
 
 def _solve(K, b) -> np.ndarray:
@@ -547,8 +584,17 @@ class ClosedLoop:
                 current["message"] = f"{STATUS[status]}: {sol.message}"
                 break
             t_end, y_end = float(sol.t[-1]), sol.y[:, -1].copy()
-            segments.append(Segment(t, t_end, sol.sol, mode))
             fired = sorted((te[0], k) for k, te in enumerate(sol.t_events) if len(te))
+            try:
+                missed = _stepped_over(sol, [e[2] for e in events], t)
+            except ERRORS_AS_FAILURES as exc:
+                status = "integration_failure"
+                current["message"] = f"{STATUS[status]}: {type(exc).__name__}: {exc}"
+                break
+            if missed is not None:  # the segment ends at the crossing the integrator stepped over
+                t_end, k, y_end = missed
+                fired = [(t_end, k)]
+            segments.append(Segment(t, t_end, sol.sol, mode))
             if not fired:
                 status = "no_takeoff" if mode.phase == PHASE_SSP else "no_landing"
                 break

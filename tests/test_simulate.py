@@ -519,3 +519,34 @@ def test_cli_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypat
     assert code == cli.EXIT_USAGE
     assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "missing").exists()
+
+
+def test_an_event_the_integrator_stepped_over_ends_the_segment():
+    """simulate._stepped_over: solve_ivp sees an event only as a sign change between the ends of
+    a step; a foot that dips below the ground and comes back within one step must still end the
+    segment, at the dip's first crossing -- and an event the integrator did find is kept."""
+    from types import SimpleNamespace
+
+    from hzd_pin.simulate import _stepped_over
+
+    def height(t, y):  # a foot 1 mm below the ground for 0.300 < t < 0.302 only
+        return (t - 0.300) * (t - 0.302)
+
+    def far(t, y):  # another event function, never crossing
+        return 1.0 + t
+
+    for f in (height, far):
+        f.terminal, f.direction = True, -1.0
+    dense = lambda t: np.vstack([np.atleast_1d(t), np.atleast_1d(t)])  # noqa: E731  y = (t, t)
+    missed = SimpleNamespace(t=np.array([0.0, 1.0]), t_events=[np.empty(0), np.empty(0)], sol=dense)
+    t, k, y = _stepped_over(missed, [far, height], 0.0)
+    assert k == 1 and t == pytest.approx(0.300, abs=1e-12) and y[0] == pytest.approx(t)
+    # the same dip before an event the integrator found at 0.8: the dip wins
+    found_later = SimpleNamespace(t=np.array([0.0, 0.8]), t_events=[np.array([0.8]), np.empty(0)], sol=dense)
+    assert _stepped_over(found_later, [far, height], 0.0)[0] == pytest.approx(0.300, abs=1e-12)
+    # found by the integrator itself (the dip is the detected event): nothing to correct
+    found = SimpleNamespace(t=np.array([0.0, 0.300]), t_events=[np.empty(0), np.array([0.300])], sol=dense)
+    assert _stepped_over(found, [far, height], 0.0) is None
+    # no crossing at all
+    assert _stepped_over(SimpleNamespace(t=np.array([0.0, 0.2]), t_events=[np.empty(0), np.empty(0)], sol=dense),
+                         [far, height], 0.0) is None
