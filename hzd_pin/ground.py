@@ -603,10 +603,16 @@ class CompliantGround:
     def contact_force(self, dx: float, dz: float, dx_dot: float, dz_dot: float):
         """Fast scalar path for integrators: ``(F, dF)`` with ``F = [Fx, Fz]`` (2,) and
         ``dF`` = :meth:`force_jacobian` (2, 4), from plain floats."""
-        fx, fx_dx, fx_dz, fx_dxd = self.tangential.scalar(dx, dz, dx_dot)
-        fz, fz_dz, fz_dzd = self.normal.scalar(dz, dz_dot)
+        fx, fz, fx_dx, fx_dz, fx_dxd, fz_dz, fz_dzd = self.contact_partials(dx, dz, dx_dot, dz_dot)
         return (np.array([fx, fz]),
                 np.array([[fx_dx, fx_dz, fx_dxd, 0.0], [0.0, fz_dz, 0.0, fz_dzd]]))
+
+    def contact_partials(self, dx: float, dz: float, dx_dot: float, dz_dot: float) -> tuple:
+        """The same as plain floats, ``(Fx, Fz, dFx/d dx, dFx/d dz, dFx/d dx_dot, dFz/d dz,
+        dFz/d dz_dot)`` (the other entries of dF vanish): the variational equations' inner loop."""
+        fx, fx_dx, fx_dz, fx_dxd = self.tangential.scalar(dx, dz, dx_dot)
+        fz, fz_dz, fz_dzd = self.normal.scalar(dz, dz_dot)
+        return fx, fz, fx_dx, fx_dz, fx_dxd, fz_dz, fz_dzd
 
     def surface_force(self, dx: float, dx_dot: float) -> np.ndarray:
         """The in-contact limit ``lim_{dz -> 0+}`` of the force, (2,), N.

@@ -129,6 +129,10 @@ class PostureMap:
 
 TABLE_DOMAIN = (-0.25, 1.25)  # phases of perturbed steps stay in here; beyond it the exact map is used
 TABLE_TOL = 1e-13  # relative size of the dropped Chebyshev coefficients (round-off level)
+# the first Lobatto grid (then doubled).  Measured, not adopted (session 10): from 16 the bundled
+# gaits' tables converge at 33 points (49 from 24), 1/3 fewer Pinocchio samples per table, the step map
+# within 4e-13 -- but the finite-difference Poincare map of the peat fixture moved from 8e-7 to 3e-6
+# off the variational one (the table's derivative fields vs the derivative of its values)
 TABLE_START_NODES = 24
 TABLE_MAX_NODES = 192
 TABLE_TAIL = 3  # trailing coefficients inspected for convergence
@@ -176,6 +180,7 @@ class PostureTable:
         self.converged = converged
         self._coeffs = coeffs  # (n_rows, n + 1)
         self._k = np.arange(n + 1, dtype=float)
+        self._blocks: dict = {}  # id(rows) -> (rows, coefficient rows): terms()' row selections
 
     def _sample(self, j, n: int) -> np.ndarray:
         """The flattened exact map at the Lobatto points ``j`` of ``n``, (len(j), n_rows)."""
@@ -207,11 +212,16 @@ class PostureTable:
         return bool(np.all(np.abs((np.asarray(s, dtype=float) - self._center) / self._half) <= 1.0))
 
     def terms(self, s: float, rows) -> list:
-        """Selected fields as plain floats: the integrators' fast path."""
+        """Selected fields as plain floats: the integrators' fast path.  The coefficient rows of
+        each ``rows`` array are copied out once (kept with the array itself, so that its id
+        cannot be reused by another)."""
         u = (s - self._center) / self._half
         if not -1.0 <= u <= 1.0:
             return self.exact.terms(s, rows)
-        return (self._coeffs[rows] @ np.cos(self._k * np.arccos(u))).tolist()
+        entry = self._blocks.get(id(rows))
+        if entry is None or entry[0] is not rows:
+            entry = self._blocks[id(rows)] = (rows, self._coeffs[rows])
+        return (entry[1] @ np.cos(self._k * np.arccos(u))).tolist()
 
     def terms_at(self, s, rows) -> np.ndarray:
         """Selected fields at many phases ``s`` (N,) in one matrix product, (len(rows), N)."""

@@ -93,7 +93,7 @@ from .errors import GaitFormatError, HzdPinError, SimulationFormatError
 from .gait import Gait, check_urdf_matches, gait_to_dict, resolve_urdf_path
 from .ground import CompliantGround, ground_from_dict
 from .robot import GRAVITY, FiveLinkRobot
-from .step import GUARD_MASK, METHODS, TOUCHDOWN_TOLERANCE
+from .step import GUARD_MASK, METHODS, TOUCHDOWN_TOLERANCE, first_stepped_over
 from .transitions import inelastic_impact, relabel
 from .virtual_constraints import VirtualConstraint
 from .zero_dynamics import TAKEOFF_GUARDS
@@ -158,39 +158,19 @@ ERRORS_AS_FAILURES = (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAl
 EVENT_SCAN = 200
 
 
-def _stepped_over(sol, funs, t0: float):
-    """The earliest terminal-event crossing of a segment that solve_ivp stepped over, or None.
-
-    solve_ivp sees an event only as a sign change between the ends of a step, so a function
-    that crosses zero and comes back within one step goes unseen -- a foot that dips into the
-    ground and lifts again at landing (measured in :mod:`hzd_pin.step` on a stiffened peat: 66 um
-    for 2.3 ms, stepped over at rtol 1e-12; ``step._first_guard_crossing`` is the reduced model's
-    version of this).  Every function is sampled (in time order: the masked guards arm as they
-    did in the integration) at EVENT_SCAN points of the dense output up to the first detected
-    event (or the segment's end); the earliest downward crossing (the events' direction) before
-    the detected one is located by Brent's method.  Returns ``(t, k, y)``: time, index in
-    ``funs``, state.  A dip shorter than 1/EVENT_SCAN of the segment can still be missed."""
-    from scipy.optimize import brentq
-
-    detected = [(float(te[0]), k) for k, te in enumerate(sol.t_events) if len(te)]
-    t_hi = min(detected)[0] if detected else float(sol.t[-1])
+def _stepped_over(sol, funs, t0: float, fired=None):
+    """The earliest terminal-event crossing of a segment that solve_ivp stepped over, or None:
+    :func:`hzd_pin.step.first_stepped_over` (the reduced model's scan) of the event functions
+    ``funs`` at EVENT_SCAN points of the segment after ``t0``, up to the first detected event of
+    ``fired`` (sorted ``(t, k)``; default: from ``sol.t_events``) or the segment's end.  Returns
+    ``(t, k, y)``."""
+    if fired is None:
+        fired = sorted((float(te[0]), k) for k, te in enumerate(sol.t_events) if len(te))
+    t_hi = fired[0][0] if fired else float(sol.t[-1])
     times = np.linspace(t0, t_hi, EVENT_SCAN + 1)[1:]
     if t_hi <= t0 or times.size < 2:
         return None
-    values = np.array([[f(t, y) for f in funs] for t, y in zip(times, sol.sol(times).T)])
-    earliest = None
-    for k in range(len(funs)):
-        down = np.flatnonzero((values[:-1, k] > 0.0) & (values[1:, k] <= 0.0))
-        if down.size and (earliest is None or down[0] < earliest[0]):
-            earliest = (down[0], k)
-    if earliest is None:
-        return None
-    j, k = earliest
-    lo, hi = times[j], times[j + 1]
-    if detected and hi >= t_hi:
-        return None  # the last interval ends at the detected event: that is the one found
-    t_cross = brentq(lambda t: funs[k](t, sol.sol(t)), lo, hi, xtol=1e-14)
-    return t_cross, k, sol.sol(t_cross)
+    return first_stepped_over(sol, funs, times, bool(fired), 1e-14)
 
 
 def _solve(K, b) -> np.ndarray:
@@ -586,7 +566,7 @@ class ClosedLoop:
             t_end, y_end = float(sol.t[-1]), sol.y[:, -1].copy()
             fired = sorted((te[0], k) for k, te in enumerate(sol.t_events) if len(te))
             try:
-                missed = _stepped_over(sol, [e[2] for e in events], t)
+                missed = _stepped_over(sol, [e[2] for e in events], t, fired)
             except ERRORS_AS_FAILURES as exc:
                 status = "integration_failure"
                 current["message"] = f"{STATUS[status]}: {type(exc).__name__}: {exc}"

@@ -338,7 +338,7 @@ class HybridRunner:
             return
         events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
         sol = self._run(res, self.ssp, z0, opts.t_max_ssp, self.ssp_method, variational, events, names, "no_takeoff",
-                        self.ssp.takeoff_guard)
+                        self.ssp.takeoff_guard, getattr(self.ssp, "takeoff_guard_at", None))
         if sol is None:
             return
         y_end = sol.y_events[0][0]
@@ -362,7 +362,7 @@ class HybridRunner:
             return
         events, names = self._guards(self.flight, self.flight.landing_guard)
         sol = self._run(res, self.flight, res.z_flight_plus, opts.t_max_flight, opts.flight_method,
-                        variational, events, names, "no_landing", self.flight.landing_guard)
+                        variational, events, names, "no_landing", self.flight.landing_guard, self.flight.landing_guard_at)
         if sol is None:
             return
         y_end = sol.y_events[0][0]
@@ -386,7 +386,7 @@ class HybridRunner:
         dz, dz_dot = self.ssp.contact(z0).deformation[1], self.ssp.contact(z0).deformation[3]
         return dz < -TOUCHDOWN_GAP or (dz <= 0.0 and dz_dot <= 0.0)
 
-    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status, guard):
+    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status, guard, guard_at=None):
         try:
             sol = self.integrate_phase(phase, z0, t_max, method, variational, events)
         except ERRORS_AS_FAILURES as exc:
@@ -396,7 +396,7 @@ class HybridRunner:
         if sol.status == -1:
             return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {sol.message}")
         try:
-            _first_guard_crossing(sol, phase.dim, guard)
+            _first_guard_crossing(sol, phase.dim, guard, guard_at)
         except ERRORS_AS_FAILURES as exc:
             return self._fail(res, "integration_failure", f"{STATUS['integration_failure']}: {exc}")
         for name, t_ev in zip(names, sol.t_events):
@@ -412,33 +412,56 @@ class HybridRunner:
         return None
 
 
-def _first_guard_crossing(sol, n: int, guard) -> None:
-    """Make ``sol``'s guard event (its first event) the guard's first crossing from above.
+def first_stepped_over(sol, funs, times, detected: bool, xtol: float, values=None):
+    """The earliest downward zero crossing of any of ``funs`` that the integrator stepped over,
+    or None: ``(t, k, y)`` -- time, index in ``funs``, state.
 
-    solve_ivp sees an event only as a sign change between the ends of a step, so a guard that
-    crosses and comes back within one step is missed and the phase runs on past it -- measured on
-    a peat gait with 8x the ground stiffness: the swing foot dips 66 um into the ground for 2.3 ms
-    at landing and lifts again; DOP853 at rtol 1e-12 stepped over it and the flight ran on until
-    the phase left its range, while the variational integration (smaller steps) landed at the
-    first crossing.  The dense output is scanned at GUARD_SCAN points up to the event (or the
-    end); a crossing before the detected one is located by Brent's method on the dense output
-    and replaces it, and the events after it are dropped (they happened after the phase ended).
-    A dip shorter than 1/GUARD_SCAN of the phase can still be missed."""
+    solve_ivp sees an event only as a sign change between the ends of a step, so a function
+    that crosses zero and comes back within one step goes unseen (measured on a peat gait with
+    8x the ground stiffness: the swing foot dips 66 um into the ground for 2.3 ms at landing and
+    lifts again; DOP853 at rtol 1e-12 stepped over it and the flight ran on until the phase left
+    its range).  Every ``funs[k](t, y)`` is sampled on the dense output ``sol.sol`` at ``times``
+    (the caller's scan grid, ending at the first detected event when ``detected``, else at the
+    segment's end), the earliest downward crossing located by Brent's method (``xtol``).  A
+    crossing in the grid's last interval is the detected event itself: None.  ``values(times,
+    Y)`` -> (N, len(funs)) evaluates all samples at once; without it the functions are called
+    sample by sample in time order (event functions with state, such as a guard that arms,
+    see them as the integration did).  A dip shorter than the grid spacing can still be missed."""
+    Y = sol.sol(times)
+    if values is not None:
+        V = np.asarray(values(times, Y), dtype=float).reshape(len(times), len(funs))
+    else:
+        V = np.array([[f(t, y) for f in funs] for t, y in zip(times, Y.T)])
+    earliest = None
+    for k in range(len(funs)):
+        down = np.flatnonzero((V[:-1, k] > 0.0) & (V[1:, k] <= 0.0))
+        if down.size and (earliest is None or down[0] < earliest[0]):
+            earliest = (int(down[0]), k)
+    if earliest is None:
+        return None
+    j, k = earliest
+    if detected and j == len(times) - 2:
+        return None  # the crossing the integrator found
+    t_cross = brentq(lambda t: funs[k](t, sol.sol(t)), times[j], times[j + 1], xtol=xtol)
+    return t_cross, k, sol.sol(t_cross)
+
+
+def _first_guard_crossing(sol, n: int, guard, guard_at=None) -> None:
+    """Make ``sol``'s guard event (its first event) the guard's first crossing from above
+    (:func:`first_stepped_over` on GUARD_SCAN points of the phase up to the detected event, or
+    its end; the events after a crossing found there are dropped: they happened after the phase
+    ended).  ``guard_at``: the guard at states (n, N) in one call (the phase's vectorised guard)."""
     detected = len(sol.t_events[0]) > 0
     t_hi = float(sol.t_events[0][0]) if detected else float(sol.t[-1])
     times = np.linspace(0.0, t_hi, GUARD_SCAN + 1)
     times = times[times > GUARD_MASK]
     if times.size < 2:
         return
-    g = np.array([guard(y[:n]) for y in sol.sol(times).T])
-    down = np.flatnonzero((g[:-1] > 0.0) & (g[1:] <= 0.0))
-    if not down.size:
+    values = None if guard_at is None else (lambda t, Y: guard_at(Y[:n]))
+    found = first_stepped_over(sol, [lambda t, y: guard(y[:n])], times, detected, 1e-15, values)
+    if found is None:
         return
-    lo, hi = times[down[0]], times[down[0] + 1]
-    if detected and lo <= t_hi <= hi:
-        return  # the crossing the integrator found
-    t_cross = brentq(lambda t: guard(sol.sol(t)[:n]), lo, hi, xtol=1e-15)
-    y_cross = sol.sol(t_cross)
+    t_cross, _, y_cross = found
     sol.t_events = [np.array([t_cross])] + [np.empty(0) for _ in sol.t_events[1:]]
     sol.y_events = [y_cross[None, :]] + [np.empty((0, y_cross.size)) for _ in sol.t_events[1:]]
 

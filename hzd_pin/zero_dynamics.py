@@ -272,23 +272,27 @@ class CompliantStance(_Phase):
         v0_p, v1_p = c * ex_p + sn * ez_p, -sn * ex_p + c * ez_p
         v0_s, v1_s = c * ex_s + sn * ez_s, -sn * ex_s + c * ez_s
         deformation = (x + d0, -(zc + d1), px / m + dd0, -(pz / m + dd1))
-        (fx, fz), G = self.ground.contact_force(*deformation)
+        fx, fz, a0, a1, a2, b1, b3 = self.ground.contact_partials(*deformation)
+        # dF = G D with G = [[a0, a1, a2, 0], [0, b1, 0, b3]] and D = d(deformation)/dz (below),
+        # written out on their nonzero entries
+        F0 = (a0 * (1.0 + d0_x) - a1 * d1_x + a2 * v0_x, -a1, a0 * d0_t - a1 * d1_t + a2 * v0_t,
+              a2 * (1.0 / m + v0_p), 0.0, a2 * v0_s)
+        F1 = (-b1 * d1_x - b3 * v1_x, -b1, -b1 * d1_t - b3 * v1_t, -b3 * v1_p, -b3 / m, -b3 * v1_s)
+        J5 = [d1 * p - d0 * q for p, q in zip(F0, F1)]  # sigma_dot = d1 F_x - d0 F_z
+        J5[0] += d1_x * fx - d0_x * fz
+        J5[2] += d1_t * fx - d0_t * fz
+        J = np.array([(0.0, 0.0, 0.0, 1.0 / m, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0 / m, 0.0),
+                      (th_x, 0.0, 0.0, th_px, 0.0, th_sig), F0, F1, J5])
+        f = np.array([px / m, pz / m, th, fx, fz - m * GRAVITY, d1 * fx - d0 * fz])
+        if not with_deformation:
+            return f, J
         D = np.array([
             [1.0 + d0_x, 0.0, d0_t, 0.0, 0.0, 0.0],
             [-d1_x, -1.0, -d1_t, 0.0, 0.0, 0.0],
             [v0_x, 0.0, v0_t, 1.0 / m + v0_p, 0.0, v0_s],
             [-v1_x, 0.0, -v1_t, -v1_p, -1.0 / m, -v1_s],
         ])
-        dF = G @ D
-        J = np.zeros((6, 6))
-        J[0, 3] = J[1, 4] = 1.0 / m
-        J[2, 0], J[2, 3], J[2, 5] = th_x, th_px, th_sig
-        J[3:5] = dF
-        J[5] = d1 * dF[0] - d0 * dF[1]
-        J[5, 0] += d1_x * fx - d0_x * fz
-        J[5, 2] += d1_t * fx - d0_t * fz
-        f = np.array([px / m, pz / m, th, fx, fz - m * GRAVITY, d1 * fx - d0 * fz])
-        return (f, J, D) if with_deformation else (f, J)
+        return f, J, D
 
     # ----------------------------------------------------------------- guard
     def com_height(self, z) -> float:
@@ -297,6 +301,26 @@ class CompliantStance(_Phase):
     def takeoff_guard(self, z) -> float:
         """Zero at take-off (eq. 8, F_1z = 0), positive in contact."""
         return self._guard(self.contact(z).deformation, self.ground.normal)
+
+    def deformation_at(self, Z) -> np.ndarray:
+        """``[dx, dz, dx_dot, dz_dot]`` of :meth:`contact` at the states ``Z`` (6, N), (4, N): the
+        posture terms of all in one product (the guard scans of :mod:`hzd_pin.step`)."""
+        x, zc, theta, px, pz, sigma = np.asarray(Z, dtype=float)
+        m, span = self.mass, self.constraint.span
+        rx, rz, drx, drz, inertia, beta = self.posture.terms_at(self.constraint.phase(x), STANCE_TERMS)
+        s_dot = px / (m * span)
+        theta_dot = (sigma - beta * s_dot) / inertia
+        c, s = np.cos(theta), np.sin(theta)
+        e0, e1 = rz * theta_dot + drx * s_dot, -rx * theta_dot + drz * s_dot
+        return np.array([x + c * rx + s * rz, -(zc - s * rx + c * rz), px / m + c * e0 + s * e1,
+                         -(pz / m - s * e0 + c * e1)])
+
+    def takeoff_guard_at(self, Z) -> np.ndarray:
+        """:meth:`takeoff_guard` at the states ``Z`` (6, N), (N,)."""
+        dx, dz, dx_dot, dz_dot = self.deformation_at(Z)
+        if self._guard is _penetration_guard:
+            return dz
+        return np.asarray(self.ground.normal(dz, dz_dot), dtype=float)
 
     def takeoff_guard_gradient(self, z) -> np.ndarray:
         """d(guard)/dz, (6,)."""
@@ -460,6 +484,10 @@ class Flight(_Phase):
         rx, rz = self.posture.terms(self.constraint.phase(x), SWING_TERMS)
         return zc - math.sin(theta) * rx + math.cos(theta) * rz
 
+    def landing_guard_at(self, Z) -> np.ndarray:
+        """:meth:`landing_guard` at the states ``Z`` (6, N), (N,)."""
+        return self.foot_positions(np.asarray(Z, dtype=float))[1][1]
+
     def landing_guard_gradient(self, z) -> np.ndarray:
         """d(swing foot height)/dz, (6,)."""
         P = self.posture(self.constraint.phase(z[0]))
@@ -485,6 +513,41 @@ class Flight(_Phase):
         theta_dot = self._theta_dot(P, z[5], z[3] / self.constraint.span)
         q, v = self._lift(z[0], z[1], z[2], z[3], z[4], theta_dot, P)
         return self._full_order(q, v, P, z[3], 0.0, None)
+
+
+_SCALAR_MATH = (math.sqrt, math.atan2, math.acos, bool)
+_ARRAY_MATH = (np.sqrt, np.arctan2, np.arccos, np.any)
+
+
+def _pinned_geometry(xi, terms, span: float, lib):
+    """The closed form of :meth:`RigidStance.geometry` from the posture terms (JACOBIAN_TERMS) at
+    ``xi``, written once for floats (``lib`` = _SCALAR_MATH: the integrators' inner loop) and for
+    arrays (_ARRAY_MATH: many xi at once)."""
+    sqrt, atan2, acos, anywhere = lib
+    rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = terms
+    drx, drz, ddrx, ddrz = drx / span, drz / span, ddrx / span**2, ddrz / span**2  # per m of xi
+    A2 = rx * rx + rz * rz
+    if anywhere(xi * xi >= A2):
+        k = np.flatnonzero(np.atleast_1d(xi * xi >= A2))[0]
+        raise ValueError(f"xi = {np.atleast_1d(xi)[k]:.4g} m is beyond the leg's reach "
+                         f"{math.sqrt(np.atleast_1d(A2)[k]):.4g} m")
+    A = sqrt(A2)
+    dA = (rx * drx + rz * drz) / A
+    ddA = (drx * drx + drz * drz + rx * ddrx + rz * ddrz - dA * dA) / A
+    phi = atan2(rz, rx)
+    dphi = (rx * drz - rz * drx) / A2
+    ddphi = (rx * ddrz - rz * ddrx) / A2 - 2.0 * dphi * dA / A
+    u = -xi / A
+    du = -1.0 / A + xi * dA / A2
+    ddu = 2.0 * dA / A2 + xi * ddA / A2 - 2.0 * xi * dA * dA / (A2 * A)
+    w = sqrt(1.0 - u * u)
+    theta = phi + acos(u)
+    dtheta = dphi - du / w
+    ddtheta = ddphi - ddu / w - u * du * du / w**3
+    zc = sqrt(A2 - xi * xi)
+    dz = (A * dA - xi) / zc
+    ddz = (dA * dA + A * ddA - 1.0 - dz * dz) / zc
+    return theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia / span, beta, dbeta / span
 
 
 class RigidStance(_Phase):
@@ -521,29 +584,15 @@ class RigidStance(_Phase):
 
     def _geometry(self, xi: float, exact: bool):
         span = self.constraint.span
-        rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = (
-            self.exact_posture if exact else self.posture).terms((xi - self.constraint.xi_start) / span, JACOBIAN_TERMS)
-        drx, drz, ddrx, ddrz = drx / span, drz / span, ddrx / span**2, ddrz / span**2  # per m of xi
-        A2 = rx * rx + rz * rz
-        if xi * xi >= A2:
-            raise ValueError(f"xi = {xi:.4g} m is beyond the leg's reach {math.sqrt(A2):.4g} m")
-        A = math.sqrt(A2)
-        dA = (rx * drx + rz * drz) / A
-        ddA = (drx * drx + drz * drz + rx * ddrx + rz * ddrz - dA * dA) / A
-        phi = math.atan2(rz, rx)
-        dphi = (rx * drz - rz * drx) / A2
-        ddphi = (rx * ddrz - rz * ddrx) / A2 - 2.0 * dphi * dA / A
-        u = -xi / A
-        du = -1.0 / A + xi * dA / A2
-        ddu = 2.0 * dA / A2 + xi * ddA / A2 - 2.0 * xi * dA * dA / (A2 * A)
-        w = math.sqrt(1.0 - u * u)
-        theta = phi + math.acos(u)
-        dtheta = dphi - du / w
-        ddtheta = ddphi - ddu / w - u * du * du / w**3
-        zc = math.sqrt(A2 - xi * xi)
-        dz = (A * dA - xi) / zc
-        ddz = (dA * dA + A * ddA - 1.0 - dz * dz) / zc
-        return theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia / span, beta, dbeta / span
+        terms = (self.exact_posture if exact else self.posture).terms((xi - self.constraint.xi_start) / span,
+                                                                      JACOBIAN_TERMS)
+        return _pinned_geometry(xi, terms, span, _SCALAR_MATH)
+
+    def geometry_at(self, xi) -> np.ndarray:
+        """:meth:`geometry` at many ``xi`` (N,) from the table, (10, N) (the guard scans)."""
+        xi = np.asarray(xi, dtype=float)
+        terms = self.posture.terms_at(self.constraint.phase(xi), JACOBIAN_TERMS)
+        return np.array(_pinned_geometry(xi, terms, self.constraint.span, _ARRAY_MATH))
 
     def kappa(self, xi: float, exact: bool = False) -> float:
         """``L = kappa(xi) xidot`` (kg m)."""
@@ -590,6 +639,18 @@ class RigidStance(_Phase):
     def takeoff_guard(self, z) -> float:
         """F_1z (N): zero at take-off (eq. 8), positive in contact."""
         return float(self.contact_force(z)[1])
+
+    def takeoff_guard_at(self, Z) -> np.ndarray:
+        """:meth:`takeoff_guard` at the states ``Z`` (2, N), (N,): :meth:`accelerations` and
+        :meth:`kappa_and_derivative` written on arrays."""
+        xi, L = np.asarray(Z, dtype=float)
+        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = self.geometry_at(xi)
+        span, m = self.constraint.span, self.mass
+        k = inertia * dtheta + beta / span + m * (zc - xi * dz)
+        dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
+        xid = L / k
+        xidd = (m * GRAVITY * xi - dk * xid * xid) / k
+        return m * (ddz * xid * xid + dz * xidd + GRAVITY)
 
     def takeoff_guard_gradient(self, z) -> np.ndarray:
         """d F_z / dz, (2,), by central differences of the closed-form guard (its analytic

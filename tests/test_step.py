@@ -284,3 +284,27 @@ def test_a_grazing_landing_is_a_landing(robot):
     assert plain.t_flight == pytest.approx(variational.t_flight, abs=1e-9)
     np.testing.assert_allclose(plain.z_next, variational.z_next, atol=1e-8)
     assert run.flight.landing_guard(plain.z_flight_minus) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_vectorised_guards_equal_the_scalar_guards(robot):
+    """The guard scans evaluate the phases' guards at many states in one call
+    (takeoff_guard_at / landing_guard_at); each equals the scalar guard the integrator sees --
+    the compliant take-off by penetration (peat) and by force (Silva), the rigid one by F_z."""
+    import json
+    from pathlib import Path
+
+    data_dir = Path(__file__).parent / "data"
+    for fixture, ground in (("periodic_peat.json", None), ("periodic_peat.json", "peat_silva"),
+                            ("periodic_rigid.json", None)):
+        data = json.loads((data_dir / fixture).read_text())
+        run = HybridRunner(robot, data["alpha_ssp"], data["alpha_flight"], data["xi_ssp"], data["xi_flight"],
+                           load_ground(ground or data["ground"]))
+        step = run.step(np.array(data["z_ssp_plus"]))
+        assert step.success
+        rng = np.random.default_rng(3)
+        for phase, sol, duration, scalar, vector in (
+                (run.ssp, step.sol_ssp, step.t_ssp, run.ssp.takeoff_guard, run.ssp.takeoff_guard_at),
+                (run.flight, step.sol_flight, step.t_flight, run.flight.landing_guard, run.flight.landing_guard_at)):
+            Z = sol(np.linspace(0.0, duration, 25))[:phase.dim] + 1e-3 * rng.standard_normal((phase.dim, 25))
+            expected = np.array([scalar(z) for z in Z.T])
+            np.testing.assert_allclose(vector(Z), expected, rtol=0, atol=1e-13 * max(1.0, np.abs(expected).max()))

@@ -284,3 +284,18 @@ def test_solve3_is_a_linear_solve():
         for M in (A, A @ A.T + 0.1 * np.eye(3)):
             b = rng.normal(size=3)
             np.testing.assert_allclose(_solve3(M, b), np.linalg.solve(M, b), rtol=1e-9, atol=1e-9)
+
+
+def test_posture_table_terms_are_the_asked_rows(robot, guess):
+    """terms() keeps the coefficient rows of each row selection it has seen; a selection made
+    afresh each call (whose id Python may hand to the next one) still gets its own rows."""
+    from hzd_pin.posture import JACOBIAN_TERMS, STANCE_TERMS
+
+    table = PostureTable(PostureMap(robot, VirtualConstraint(guess.alpha_ssp, *guess.xi_ssp)))
+    for s in (0.1, 0.6):
+        full = _flatten(table(s))
+        for rows in (STANCE_TERMS, JACOBIAN_TERMS, STANCE_TERMS):
+            np.testing.assert_allclose(table.terms(s, rows), full[rows], rtol=0, atol=1e-12 * np.abs(full).max())
+        for k in range(30):
+            rows = np.array([k % 37, (5 * k + 3) % 37])  # temporaries: ids are reused
+            np.testing.assert_allclose(table.terms(s, rows), full[rows], rtol=0, atol=1e-12 * np.abs(full).max())
