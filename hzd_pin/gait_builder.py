@@ -46,14 +46,8 @@ def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = 
     (``panels`` x ``points``) of the joint powers ``u_i qdot_b,i`` (paper signs) on the phase's
     dense solution ``sol``, positive and negative parts taken joint by joint.  ``exact``: the
     postures from Pinocchio, else from the phase's Chebyshev table (equal to ~1e-13, faster)."""
-    robot = runner.robot
-    idx, sign = robot.qb_index(1), robot.qb_sign(1)
     times, w = gauss_legendre_nodes(duration, panels, points)
-    P = np.empty((len(times), 4))
-    states = sol(times)[:phase.dim].T  # one call: the dense output per node cost 15 us each
-    for k, z in enumerate(states):
-        fs = phase.full_state(z, exact=exact)
-        P[k] = fs.tau * sign * fs.v[idx]
+    P = phase.joint_powers(sol(times)[:phase.dim], exact=exact)  # one call each: the dense output, the posture
     return float(w @ np.maximum(P, 0.0).sum(axis=1)), float(w @ np.minimum(P, 0.0).sum(axis=1))
 
 

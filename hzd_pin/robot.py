@@ -459,6 +459,12 @@ class FiveLinkRobot(Multibody):
         """d r_CM / dq, (2, 7)."""
         return pin.jacobianCenterOfMass(self.model, self._data, np.asarray(q, float), False)[IN_PLANE].copy()
 
+    def com_and_jacobian(self, q):
+        """``(r_CM (2,), d r_CM / dq (2, 7))`` from one Pinocchio pass (jacobianCenterOfMass leaves
+        the CoM in ``data.com[0]``)."""
+        J = pin.jacobianCenterOfMass(self.model, self._data, np.asarray(q, float), False)[IN_PLANE].copy()
+        return self._data.com[0][IN_PLANE].copy(), J
+
     def centroidal_map(self, q) -> np.ndarray:
         """Rows x, z of the linear and y of the angular part of the centroidal momentum
         matrix A_G(q), (3, 7): ``A_G v = [m xdot_CM, m zdot_CM, sigma_CM]``."""

@@ -59,7 +59,10 @@ DEFAULT_SSP_METHOD = {"compliant": "LSODA", "rigid": "DOP853"}
 GUARD_MASK = 1e-7  # s; guards are not armed before this time into a phase (round-off at the start)
 # dense-output samples per phase scanned for a guard crossing that the event location stepped
 # over (see _first_guard_crossing).  Its cost, measured on the bundled 2.0 m/s gaits (median of 7):
-# one step 6.9 -> 14.3 ms (rigid), 24.4 -> 34.7 ms (peat) -- the guards are scalar code per sample
+# one step 6.9 -> 14.3 ms (rigid), 24.4 -> 34.7 ms (peat) with the guards called per sample; since
+# session 10 the phases' vectorised guards (takeoff_guard_at, landing_guard_at) scan in one call:
+# 5-7x cheaper scans (test orbits: rigid stance 5.1 -> 0.7 ms, flight 2.7 -> 0.6 ms, peat stance
+# 10.8 -> 1.6 ms)
 GUARD_SCAN = 400
 TOUCHDOWN_GRID = 41  # samples of the phase range scanned for the touchdown posture
 SAMPLES_PER_PHASE = 400  # GAIT_FORMAT.md: >= 200 per phase; 400 keeps the verifier's trapezoid CoT within 3e-4

@@ -70,6 +70,8 @@ def _force_guard(deformation, law) -> float:
     return float(law(deformation[1], deformation[3]))
 
 
+POSTURE_Q_ROWS = np.arange(21)  # q(s), dq/ds, d2q/ds2 in the flattened posture (hzd_pin.posture)
+
 # take-off guard per normal law (eq. 8: take-off when F_1z = 0)
 TAKEOFF_GUARDS = {ExponentialNormal: _penetration_guard, HertzNormal: _penetration_guard, SilvaNormal: _force_guard}
 
@@ -84,6 +86,23 @@ def _solve3(A, b) -> np.ndarray:
     return np.array([r0 * co0 + b_ * (f * r2 - r1 * i) + c * (r1 * h - e * r2),
                      a * (r1 * i - f * r2) + r0 * co1 + c * (d * r2 - r1 * g),
                      a * (e * r2 - r1 * h) + b_ * (r1 * g - d * r2) + r0 * co2]) / det
+
+
+def _stance_kinematics(state, terms, m: float, span: float, cos, sin):
+    """``(theta_dot, d, d_dot, deformation)`` of the stance foot at a compliant SSP state: ``d =
+    r_foot - r_CM = R(theta) rho`` and its rate, the deformation ``[dx, dz, dx_dot, dz_dot]`` of
+    GAIT_FORMAT.md (x from the touchdown point).  ``state`` = (x, z, theta, p_x, p_z, sigma), ``terms``
+    the posture's STANCE_TERMS; written once for floats (math.cos, math.sin: the integrators' inner
+    loop) and for arrays of states (np.cos, np.sin: the guard scans)."""
+    x, zc, theta, px, pz, sigma = state
+    rx, rz, drx, drz, inertia, beta = terms
+    s_dot = px / (m * span)
+    theta_dot = (sigma - beta * s_dot) / inertia
+    c, s = cos(theta), sin(theta)
+    d = (c * rx + s * rz, -s * rx + c * rz)  # R(theta) rho
+    e0, e1 = rz * theta_dot + drx * s_dot, -rx * theta_dot + drz * s_dot  # Omega rho thetadot + rho' sdot
+    d_dot = (c * e0 + s * e1, -s * e0 + c * e1)
+    return theta_dot, d, d_dot, (x + d[0], -(zc + d[1]), px / m + d_dot[0], -(pz / m + d_dot[1]))
 
 
 class _Phase:
@@ -120,19 +139,22 @@ class _Phase:
             1.0 / P.inertia,
         )
 
-    def _lift(self, x, zc, theta, xd, zd, theta_dot, P: Posture):
-        """(q, v) of the Pinocchio model from CoM state, pitch and posture."""
-        robot = self.robot
-        q = P.q.copy()
+    def _lift(self, x, zc, theta, xd, zd, theta_dot, q_s, dq_s):
+        """(q, v) of the Pinocchio model from CoM state, pitch and the posture ``q(s)``, ``dq/ds``
+        (root entries 0).  The CoM and its Jacobian do not depend on the root's translation:
+        both from one pass at the unshifted ``q``."""
+        q = q_s.copy()
         q[2] = theta
-        q[:2] = np.array([x, zc]) - robot.com(q)
-        v = P.dq * (xd / self.constraint.span)
+        com, com_jacobian = self.robot.com_and_jacobian(q)
+        q[:2] = np.array([x, zc]) - com
+        v = dq_s * (xd / self.constraint.span)
         v[2] = theta_dot
-        v[:2] = np.array([xd, zd]) - robot.com_jacobian(q) @ v
+        v[:2] = np.array([xd, zd]) - com_jacobian @ v
         return q, v
 
-    def _full_order(self, q, v, P: Posture, xd, xdd, force) -> FullState:
-        """Accelerations and torques from M a + h = B u + J^T F with q_b'' imposed.
+    def _full_order(self, q, v, dq_s, ddq_s, xd, xdd, force) -> FullState:
+        """Accelerations and torques from M a + h = B u + J^T F with q_b'' imposed (``dq_s``,
+        ``ddq_s``: the posture's s-derivatives).
 
         The unactuated rows (root x, z, pitch) give the root accelerations, the actuated
         rows the torques u.
@@ -140,7 +162,7 @@ class _Phase:
         robot = self.robot
         span = self.constraint.span
         s_dot, s_ddot = xd / span, xdd / span
-        a = P.ddq * s_dot**2 + P.dq * s_ddot  # joints imposed; root rows solved below
+        a = ddq_s * s_dot**2 + dq_s * s_ddot  # joints imposed; root rows solved below
         M = robot.mass_matrix(q)
         h = robot.nonlinear_effects(q, v)
         gen = -h.copy()
@@ -149,6 +171,22 @@ class _Phase:
         a[:3] = _solve3(M[:3, :3], gen[:3] - M[:3] @ a)  # the unactuated root rows (a[:3] was 0)
         tau = self._sign * (M[self._index] @ a - gen[self._index])
         return FullState(q, v, a, tau, np.zeros(2) if force is None else np.asarray(force, float))
+
+    def joint_powers(self, Z, exact: bool = False) -> np.ndarray:
+        """The actuators' joint powers ``u_i qdot_b,i`` (W; paper q_b order of this phase's stance
+        leg) at the states ``Z`` (dim, N), (N, 4): the torques and rates of :meth:`full_state` at
+        many states, the posture and the reduced quantities of all of them in one product each
+        (the CoT's quadrature, :func:`hzd_pin.gait_builder.phase_work`).  ``exact``: the Pinocchio
+        posture, else the table."""
+        x, zc, theta, xd, zd, theta_dot, xdd, force = self._lift_quantities(np.asarray(Z, dtype=float), exact)
+        rows = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(x), POSTURE_Q_ROWS)
+        out = np.empty((x.size, 4))
+        for k in range(x.size):
+            q_s, dq_s, ddq_s = rows[0:7, k], rows[7:14, k], rows[14:21, k]
+            q, v = self._lift(x[k], zc[k], theta[k], xd[k], zd[k], theta_dot[k], q_s, dq_s)
+            fs = self._full_order(q, v, dq_s, ddq_s, xd[k], xdd[k], None if force is None else force[:, k])
+            out[k] = fs.tau * self._sign * v[self._index]
+        return out
 
 
 class CompliantStance(_Phase):
@@ -184,17 +222,11 @@ class CompliantStance(_Phase):
         key = z.tobytes() if isinstance(z, np.ndarray) else None
         if not exact and key is not None and key == self._last[0]:
             return self._last[1]
-        x, zc, theta, px, pz, sigma = np.asarray(z, dtype=float).tolist()
-        m, span = self.mass, self.constraint.span
-        phase = (x - self.constraint.xi_start) / span
-        rx, rz, drx, drz, inertia, beta = (self.exact_posture if exact else self.posture).terms(phase, STANCE_TERMS)
-        s_dot = px / (m * span)
-        theta_dot = (sigma - beta * s_dot) / inertia
-        c, s = math.cos(theta), math.sin(theta)
-        d = (c * rx + s * rz, -s * rx + c * rz)  # R(theta) rho
-        e0, e1 = rz * theta_dot + drx * s_dot, -rx * theta_dot + drz * s_dot  # Omega rho thetadot + rho' sdot
-        d_dot = (c * e0 + s * e1, -s * e0 + c * e1)
-        deformation = (x + d[0], -(zc + d[1]), px / m + d_dot[0], -(pz / m + d_dot[1]))
+        state = np.asarray(z, dtype=float).tolist()
+        phase = (state[0] - self.constraint.xi_start) / self.constraint.span
+        terms = (self.exact_posture if exact else self.posture).terms(phase, STANCE_TERMS)
+        theta_dot, d, d_dot, deformation = _stance_kinematics(state, terms, self.mass, self.constraint.span,
+                                                              math.cos, math.sin)
         force, dforce = self.ground.contact_force(*deformation)
         out = ContactState(phase, theta_dot, d, d_dot, deformation, force, dforce)
         if not exact and key is not None:
@@ -305,15 +337,9 @@ class CompliantStance(_Phase):
     def deformation_at(self, Z) -> np.ndarray:
         """``[dx, dz, dx_dot, dz_dot]`` of :meth:`contact` at the states ``Z`` (6, N), (4, N): the
         posture terms of all in one product (the guard scans of :mod:`hzd_pin.step`)."""
-        x, zc, theta, px, pz, sigma = np.asarray(Z, dtype=float)
-        m, span = self.mass, self.constraint.span
-        rx, rz, drx, drz, inertia, beta = self.posture.terms_at(self.constraint.phase(x), STANCE_TERMS)
-        s_dot = px / (m * span)
-        theta_dot = (sigma - beta * s_dot) / inertia
-        c, s = np.cos(theta), np.sin(theta)
-        e0, e1 = rz * theta_dot + drx * s_dot, -rx * theta_dot + drz * s_dot
-        return np.array([x + c * rx + s * rz, -(zc - s * rx + c * rz), px / m + c * e0 + s * e1,
-                         -(pz / m - s * e0 + c * e1)])
+        Z = np.asarray(Z, dtype=float)
+        terms = self.posture.terms_at(self.constraint.phase(Z[0]), STANCE_TERMS)
+        return np.array(_stance_kinematics(Z, terms, self.mass, self.constraint.span, np.cos, np.sin)[3])
 
     def takeoff_guard_at(self, Z) -> np.ndarray:
         """:meth:`takeoff_guard` at the states ``Z`` (6, N), (N,)."""
@@ -339,8 +365,16 @@ class CompliantStance(_Phase):
         m = self.mass
         xd, zd = z[3] / m, z[4] / m
         P = (self.exact_posture if exact else self.posture)(c.s)
-        q, v = self._lift(z[0], z[1], z[2], xd, zd, c.theta_dot, P)
-        return self._full_order(q, v, P, xd, c.force[0] / m, c.force)
+        q, v = self._lift(z[0], z[1], z[2], xd, zd, c.theta_dot, P.q, P.dq)
+        return self._full_order(q, v, P.dq, P.ddq, xd, c.force[0] / m, c.force)
+
+    def _lift_quantities(self, Z, exact: bool):
+        """(x, z, theta, xdot, zdot, thetadot, xddot, F (2, N)) at the states Z (6, N), as in :meth:`full_state`."""
+        terms = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(Z[0]), STANCE_TERMS)
+        theta_dot, _, _, deformation = _stance_kinematics(Z, terms, self.mass, self.constraint.span, np.cos, np.sin)
+        force = np.array(self.ground.force(*deformation), dtype=float)
+        m = self.mass
+        return Z[0], Z[1], Z[2], Z[3] / m, Z[4] / m, theta_dot, force[0] / m, force
 
 
 # the flight arc's pitch integrands are interpolated on Chebyshev points of the arc's phase interval:
@@ -511,8 +545,15 @@ class Flight(_Phase):
         """(q, v, a, tau, F = 0) of the full model at z (``exact``: Pinocchio posture, else the table)."""
         P = (self.exact_posture if exact else self.posture)(self.constraint.phase(z[0]))
         theta_dot = self._theta_dot(P, z[5], z[3] / self.constraint.span)
-        q, v = self._lift(z[0], z[1], z[2], z[3], z[4], theta_dot, P)
-        return self._full_order(q, v, P, z[3], 0.0, None)
+        q, v = self._lift(z[0], z[1], z[2], z[3], z[4], theta_dot, P.q, P.dq)
+        return self._full_order(q, v, P.dq, P.ddq, z[3], 0.0, None)
+
+    def _lift_quantities(self, Z, exact: bool):
+        """(x, z, theta, xdot, zdot, thetadot, xddot = 0, F = None) at the states Z (6, N)."""
+        inertia, beta = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(Z[0]),
+                                                                                 PITCH_TERMS)
+        theta_dot = (Z[5] - beta * Z[3] / self.constraint.span) / inertia
+        return Z[0], Z[1], Z[2], Z[3], Z[4], theta_dot, np.zeros(Z.shape[1]), None
 
 
 _SCALAR_MATH = (math.sqrt, math.atan2, math.acos, bool)
@@ -588,10 +629,10 @@ class RigidStance(_Phase):
                                                                       JACOBIAN_TERMS)
         return _pinned_geometry(xi, terms, span, _SCALAR_MATH)
 
-    def geometry_at(self, xi) -> np.ndarray:
-        """:meth:`geometry` at many ``xi`` (N,) from the table, (10, N) (the guard scans)."""
+    def geometry_at(self, xi, exact: bool = False) -> np.ndarray:
+        """:meth:`geometry` at many ``xi`` (N,), (10, N) (the guard scans, the CoT's quadrature)."""
         xi = np.asarray(xi, dtype=float)
-        terms = self.posture.terms_at(self.constraint.phase(xi), JACOBIAN_TERMS)
+        terms = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(xi), JACOBIAN_TERMS)
         return np.array(_pinned_geometry(xi, terms, self.constraint.span, _ARRAY_MATH))
 
     def kappa(self, xi: float, exact: bool = False) -> float:
@@ -640,17 +681,21 @@ class RigidStance(_Phase):
         """F_1z (N): zero at take-off (eq. 8), positive in contact."""
         return float(self.contact_force(z)[1])
 
-    def takeoff_guard_at(self, Z) -> np.ndarray:
-        """:meth:`takeoff_guard` at the states ``Z`` (2, N), (N,): :meth:`accelerations` and
-        :meth:`kappa_and_derivative` written on arrays."""
+    def accelerations_at(self, Z, exact: bool = False):
+        """:meth:`accelerations` at the states ``Z`` (2, N): ``(xidot, xiddot, zdot, zddot)``,
+        each (N,), with :meth:`kappa_and_derivative` written on arrays."""
         xi, L = np.asarray(Z, dtype=float)
-        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = self.geometry_at(xi)
+        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = self.geometry_at(xi, exact)
         span, m = self.constraint.span, self.mass
         k = inertia * dtheta + beta / span + m * (zc - xi * dz)
         dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
         xid = L / k
         xidd = (m * GRAVITY * xi - dk * xid * xid) / k
-        return m * (ddz * xid * xid + dz * xidd + GRAVITY)
+        return xid, xidd, dz * xid, ddz * xid * xid + dz * xidd
+
+    def takeoff_guard_at(self, Z) -> np.ndarray:
+        """:meth:`takeoff_guard` at the states ``Z`` (2, N), (N,)."""
+        return self.mass * (self.accelerations_at(Z)[3] + GRAVITY)
 
     def takeoff_guard_gradient(self, z) -> np.ndarray:
         """d F_z / dz, (2,), by central differences of the closed-form guard (its analytic
@@ -694,8 +739,15 @@ class RigidStance(_Phase):
         theta, zc, dtheta, *_ = self.geometry(xi, exact=exact)
         xid, xidd, zd, zdd = self.accelerations(z, exact=exact)
         P = (self.exact_posture if exact else self.posture)(self.constraint.phase(xi))
-        q, v = self._lift(xi, zc, theta, xid, zd, dtheta * xid, P)
-        return self._full_order(q, v, P, xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY]))
+        q, v = self._lift(xi, zc, theta, xid, zd, dtheta * xid, P.q, P.dq)
+        return self._full_order(q, v, P.dq, P.ddq, xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY]))
+
+    def _lift_quantities(self, Z, exact: bool):
+        """(xi, z, theta, xidot, zdot, thetadot, xiddot, F (2, N)) at the states Z (2, N), foot pinned."""
+        xi = Z[0]
+        theta, zc, dtheta, *_ = self.geometry_at(xi, exact)
+        xid, xidd, zd, zdd = self.accelerations_at(Z, exact)
+        return xi, zc, theta, xid, zd, dtheta * xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY])
 
 
 RIGID_FD_STEP = 1e-6  # m (and relative for L): central differences of the closed-form guard (error ~1e-11)

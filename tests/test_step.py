@@ -308,3 +308,28 @@ def test_vectorised_guards_equal_the_scalar_guards(robot):
             Z = sol(np.linspace(0.0, duration, 25))[:phase.dim] + 1e-3 * rng.standard_normal((phase.dim, 25))
             expected = np.array([scalar(z) for z in Z.T])
             np.testing.assert_allclose(vector(Z), expected, rtol=0, atol=1e-13 * max(1.0, np.abs(expected).max()))
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test_joint_powers_equal_the_full_state_at_each_node(robot, exact):
+    """phase_work's batched joint powers (joint_powers: posture and reduced quantities of all the
+    nodes at once) equal u_i qdot_b,i of full_state node by node, on every phase kind."""
+    import json
+    from pathlib import Path
+
+    data_dir = Path(__file__).parent / "data"
+    for fixture in ("periodic_peat.json", "periodic_rigid.json"):
+        data = json.loads((data_dir / fixture).read_text())
+        run = HybridRunner(robot, data["alpha_ssp"], data["alpha_flight"], data["xi_ssp"], data["xi_flight"],
+                           load_ground(data["ground"]))
+        step = run.step(np.array(data["z_ssp_plus"]))
+        idx, sign = robot.qb_index(1), robot.qb_sign(1)
+        for phase, sol, duration in ((run.ssp, step.sol_ssp, step.t_ssp), (run.flight, step.sol_flight, step.t_flight)):
+            Z = sol(np.linspace(0.0, duration, 9))[:phase.dim]
+            expected = []
+            for z in Z.T:
+                fs = phase.full_state(z, exact=exact)
+                expected.append(fs.tau * sign * fs.v[idx])
+            expected = np.array(expected)
+            np.testing.assert_allclose(phase.joint_powers(Z, exact=exact), expected, rtol=0,
+                                       atol=1e-10 * np.abs(expected).max())
