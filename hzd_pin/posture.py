@@ -180,7 +180,7 @@ class PostureTable:
         self.converged = converged
         self._coeffs = coeffs  # (n_rows, n + 1)
         self._k = np.arange(n + 1, dtype=float)
-        self._blocks: dict = {}  # id(rows) -> (rows, coefficient rows): terms()' row selections
+        self._blocks: dict = {}  # row selection (bytes) -> its coefficient rows, for terms()
 
     def _sample(self, j, n: int) -> np.ndarray:
         """The flattened exact map at the Lobatto points ``j`` of ``n``, (len(j), n_rows)."""
@@ -213,15 +213,16 @@ class PostureTable:
 
     def terms(self, s: float, rows) -> list:
         """Selected fields as plain floats: the integrators' fast path.  The coefficient rows of
-        each ``rows`` array are copied out once (kept with the array itself, so that its id
-        cannot be reused by another)."""
+        each row selection are copied out once, keyed by the selection's contents (a slice made
+        afresh per call, ``STANCE_TERMS[:2]``, finds its block again)."""
         u = (s - self._center) / self._half
         if not -1.0 <= u <= 1.0:
             return self.exact.terms(s, rows)
-        entry = self._blocks.get(id(rows))
-        if entry is None or entry[0] is not rows:
-            entry = self._blocks[id(rows)] = (rows, self._coeffs[rows])
-        return (entry[1] @ np.cos(self._k * np.arccos(u))).tolist()
+        key = np.asarray(rows).tobytes()
+        block = self._blocks.get(key)
+        if block is None:
+            block = self._blocks[key] = self._coeffs[rows]
+        return (block @ np.cos(self._k * np.arccos(u))).tolist()
 
     def terms_at(self, s, rows) -> np.ndarray:
         """Selected fields at many phases ``s`` (N,) in one matrix product, (len(rows), N)."""

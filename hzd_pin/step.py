@@ -427,9 +427,10 @@ def first_stepped_over(sol, funs, times, detected: bool, xtol: float, values=Non
     (the caller's scan grid, ending at the first detected event when ``detected``, else at the
     segment's end), the earliest downward crossing located by Brent's method (``xtol``).  A
     crossing in the grid's last interval is the detected event itself: None.  ``values(times,
-    Y)`` -> (N, len(funs)) evaluates all samples at once; without it the functions are called
-    sample by sample in time order (event functions with state, such as a guard that arms,
-    see them as the integration did).  A dip shorter than the grid spacing can still be missed."""
+    Y)`` -> (N, len(funs)) evaluates all samples at once (the bracket is then confirmed on the
+    functions themselves); without it the functions are called sample by sample in time order
+    (event functions with state, such as a guard that arms, keep the state the integration left
+    them in).  A dip shorter than the grid spacing can still be missed."""
     Y = sol.sol(times)
     if values is not None:
         V = np.asarray(values(times, Y), dtype=float).reshape(len(times), len(funs))
@@ -445,7 +446,10 @@ def first_stepped_over(sol, funs, times, detected: bool, xtol: float, values=Non
     j, k = earliest
     if detected and j == len(times) - 2:
         return None  # the crossing the integrator found
-    t_cross = brentq(lambda t: funs[k](t, sol.sol(t)), times[j], times[j + 1], xtol=xtol)
+    f = lambda t: funs[k](t, sol.sol(t))  # noqa: E731
+    if values is not None and not (f(times[j]) > 0.0 >= f(times[j + 1])):
+        return None  # the vectorised values differ by round-off: the functions themselves do not cross here
+    t_cross = brentq(f, times[j], times[j + 1], xtol=xtol)
     return t_cross, k, sol.sol(t_cross)
 
 

@@ -186,6 +186,8 @@ class _Phase:
             q, v = self._lift(x[k], zc[k], theta[k], xd[k], zd[k], theta_dot[k], q_s, dq_s)
             fs = self._full_order(q, v, dq_s, ddq_s, xd[k], xdd[k], None if force is None else force[:, k])
             out[k] = fs.tau * self._sign * v[self._index]
+        if not np.all(np.isfinite(out)):  # the array arithmetic does not raise where the scalar code did
+            raise ArithmeticError("non-finite joint powers: the phase's map is singular at a quadrature node")
         return out
 
 
@@ -681,11 +683,13 @@ class RigidStance(_Phase):
         """F_1z (N): zero at take-off (eq. 8), positive in contact."""
         return float(self.contact_force(z)[1])
 
-    def accelerations_at(self, Z, exact: bool = False):
+    def accelerations_at(self, Z, exact: bool = False, geometry=None):
         """:meth:`accelerations` at the states ``Z`` (2, N): ``(xidot, xiddot, zdot, zddot)``,
-        each (N,), with :meth:`kappa_and_derivative` written on arrays."""
+        each (N,), with :meth:`kappa_and_derivative` written on arrays (``geometry``: the
+        caller's :meth:`geometry_at` of these states)."""
         xi, L = np.asarray(Z, dtype=float)
-        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = self.geometry_at(xi, exact)
+        geometry = self.geometry_at(xi, exact) if geometry is None else geometry
+        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = geometry
         span, m = self.constraint.span, self.mass
         k = inertia * dtheta + beta / span + m * (zc - xi * dz)
         dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
@@ -745,8 +749,9 @@ class RigidStance(_Phase):
     def _lift_quantities(self, Z, exact: bool):
         """(xi, z, theta, xidot, zdot, thetadot, xiddot, F (2, N)) at the states Z (2, N), foot pinned."""
         xi = Z[0]
-        theta, zc, dtheta, *_ = self.geometry_at(xi, exact)
-        xid, xidd, zd, zdd = self.accelerations_at(Z, exact)
+        geometry = self.geometry_at(xi, exact)
+        theta, zc, dtheta = geometry[:3]
+        xid, xidd, zd, zdd = self.accelerations_at(Z, exact, geometry)
         return xi, zc, theta, xid, zd, dtheta * xid, xidd, self.mass * np.array([xidd, zdd + GRAVITY])
 
 

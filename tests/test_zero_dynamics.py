@@ -287,8 +287,9 @@ def test_solve3_is_a_linear_solve():
 
 
 def test_posture_table_terms_are_the_asked_rows(robot, guess):
-    """terms() keeps the coefficient rows of each row selection it has seen; a selection made
-    afresh each call (whose id Python may hand to the next one) still gets its own rows."""
+    """terms() keeps the coefficient rows of each row selection it has seen, by contents: a
+    selection made afresh each call gets its own rows, and the same contents share one block
+    (the store stays bounded by the distinct selections)."""
     from hzd_pin.posture import JACOBIAN_TERMS, STANCE_TERMS
 
     table = PostureTable(PostureMap(robot, VirtualConstraint(guess.alpha_ssp, *guess.xi_ssp)))
@@ -297,5 +298,9 @@ def test_posture_table_terms_are_the_asked_rows(robot, guess):
         for rows in (STANCE_TERMS, JACOBIAN_TERMS, STANCE_TERMS):
             np.testing.assert_allclose(table.terms(s, rows), full[rows], rtol=0, atol=1e-12 * np.abs(full).max())
         for k in range(30):
-            rows = np.array([k % 37, (5 * k + 3) % 37])  # temporaries: ids are reused
+            rows = np.array([k % 37, (5 * k + 3) % 37])  # temporaries, new contents each time
             np.testing.assert_allclose(table.terms(s, rows), full[rows], rtol=0, atol=1e-12 * np.abs(full).max())
+    seen = len(table._blocks)
+    for _ in range(50):
+        table.terms(0.3, STANCE_TERMS[:2])  # a new slice object per call: one block
+    assert len(table._blocks) <= seen + 1
