@@ -341,7 +341,7 @@ class HybridRunner:
             return
         events, names = self._guards(self.ssp, self.ssp.takeoff_guard)
         sol = self._run(res, self.ssp, z0, opts.t_max_ssp, self.ssp_method, variational, events, names, "no_takeoff",
-                        self.ssp.takeoff_guard, getattr(self.ssp, "takeoff_guard_at", None))
+                        self.ssp.takeoff_guard, self.ssp.takeoff_guard_at)
         if sol is None:
             return
         y_end = sol.y_events[0][0]
@@ -389,7 +389,7 @@ class HybridRunner:
         dz, dz_dot = self.ssp.contact(z0).deformation[1], self.ssp.contact(z0).deformation[3]
         return dz < -TOUCHDOWN_GAP or (dz <= 0.0 and dz_dot <= 0.0)
 
-    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status, guard, guard_at=None):
+    def _run(self, res, phase, z0, t_max, method, variational, events, names, timeout_status, guard, guard_at):
         try:
             sol = self.integrate_phase(phase, z0, t_max, method, variational, events)
         except ERRORS_AS_FAILURES as exc:

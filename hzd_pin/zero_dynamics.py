@@ -336,12 +336,15 @@ class CompliantStance(_Phase):
         """Zero at take-off (eq. 8, F_1z = 0), positive in contact."""
         return self._guard(self.contact(z).deformation, self.ground.normal)
 
+    def _kinematics_at(self, Z, exact: bool = False):
+        """:func:`_stance_kinematics` at the states ``Z`` (6, N), the posture terms of all in one product."""
+        terms = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(Z[0]), STANCE_TERMS)
+        return _stance_kinematics(Z, terms, self.mass, self.constraint.span, np.cos, np.sin)
+
     def deformation_at(self, Z) -> np.ndarray:
-        """``[dx, dz, dx_dot, dz_dot]`` of :meth:`contact` at the states ``Z`` (6, N), (4, N): the
-        posture terms of all in one product (the guard scans of :mod:`hzd_pin.step`)."""
-        Z = np.asarray(Z, dtype=float)
-        terms = self.posture.terms_at(self.constraint.phase(Z[0]), STANCE_TERMS)
-        return np.array(_stance_kinematics(Z, terms, self.mass, self.constraint.span, np.cos, np.sin)[3])
+        """``[dx, dz, dx_dot, dz_dot]`` of :meth:`contact` at the states ``Z`` (6, N), (4, N) (the
+        guard scans of :mod:`hzd_pin.step`)."""
+        return np.array(self._kinematics_at(np.asarray(Z, dtype=float))[3])
 
     def takeoff_guard_at(self, Z) -> np.ndarray:
         """:meth:`takeoff_guard` at the states ``Z`` (6, N), (N,)."""
@@ -372,8 +375,7 @@ class CompliantStance(_Phase):
 
     def _lift_quantities(self, Z, exact: bool):
         """(x, z, theta, xdot, zdot, thetadot, xddot, F (2, N)) at the states Z (6, N), as in :meth:`full_state`."""
-        terms = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(Z[0]), STANCE_TERMS)
-        theta_dot, _, _, deformation = _stance_kinematics(Z, terms, self.mass, self.constraint.span, np.cos, np.sin)
+        theta_dot, _, _, deformation = self._kinematics_at(Z, exact)
         force = np.array(self.ground.force(*deformation), dtype=float)
         m = self.mass
         return Z[0], Z[1], Z[2], Z[3] / m, Z[4] / m, theta_dot, force[0] / m, force
@@ -593,6 +595,22 @@ def _pinned_geometry(xi, terms, span: float, lib):
     return theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia / span, beta, dbeta / span
 
 
+def _pinned_kappa(xi, geometry, span: float, m: float):
+    """``(kappa, dkappa/dxi)`` of ``L = kappa(xi) xidot`` from :meth:`RigidStance.geometry` (floats or arrays)."""
+    theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = geometry
+    k = inertia * dtheta + beta / span + m * (zc - xi * dz)
+    dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
+    return k, dk
+
+
+def _pinned_accelerations(xi, L, geometry, span: float, m: float):
+    """``(xidot, xiddot, zdot, zddot)`` of the CoM on the pinned-foot manifold (floats or arrays)."""
+    k, dk = _pinned_kappa(xi, geometry, span, m)
+    xid = L / k
+    xidd = (m * GRAVITY * xi - dk * xid * xid) / k
+    return xid, xidd, geometry[3] * xid, geometry[5] * xid * xid + geometry[3] * xidd
+
+
 class RigidStance(_Phase):
     """Rigid-ground single-support zero dynamics, z = [xi, L] (one degree of underactuation).
 
@@ -643,11 +661,7 @@ class RigidStance(_Phase):
 
     def kappa_and_derivative(self, xi: float, exact: bool = False):
         """``(kappa, dkappa/dxi)``, closed form (second derivatives of the posture)."""
-        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = self.geometry(xi, exact)
-        span, m = self.constraint.span, self.mass
-        k = inertia * dtheta + beta / span + m * (zc - xi * dz)
-        dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
-        return k, dk
+        return _pinned_kappa(xi, self.geometry(xi, exact), self.constraint.span, self.mass)
 
     def com_height(self, z) -> float:
         """CoM height above the pinned foot, m (0 when the posture cannot reach xi)."""
@@ -668,11 +682,7 @@ class RigidStance(_Phase):
     def accelerations(self, z, exact: bool = False):
         """``(xidot, xiddot, zdot, zddot)`` of the CoM on the manifold, m/s and m/s^2."""
         xi, L = float(z[0]), float(z[1])
-        g = self.geometry(xi, exact)
-        k, dk = self.kappa_and_derivative(xi, exact)
-        xid = L / k
-        xidd = (self.mass * GRAVITY * xi - dk * xid * xid) / k
-        return xid, xidd, g[3] * xid, g[5] * xid * xid + g[3] * xidd
+        return _pinned_accelerations(xi, L, self.geometry(xi, exact), self.constraint.span, self.mass)
 
     def contact_force(self, z) -> np.ndarray:
         """Ground reaction on the pinned foot, ``F = m (r_CM'' + g e_z)``, (2,), N."""
@@ -685,17 +695,10 @@ class RigidStance(_Phase):
 
     def accelerations_at(self, Z, exact: bool = False, geometry=None):
         """:meth:`accelerations` at the states ``Z`` (2, N): ``(xidot, xiddot, zdot, zddot)``,
-        each (N,), with :meth:`kappa_and_derivative` written on arrays (``geometry``: the
-        caller's :meth:`geometry_at` of these states)."""
+        each (N,) (``geometry``: the caller's :meth:`geometry_at` of these states)."""
         xi, L = np.asarray(Z, dtype=float)
         geometry = self.geometry_at(xi, exact) if geometry is None else geometry
-        theta, zc, dtheta, dz, ddtheta, ddz, inertia, dinertia, beta, dbeta = geometry
-        span, m = self.constraint.span, self.mass
-        k = inertia * dtheta + beta / span + m * (zc - xi * dz)
-        dk = dinertia * dtheta + inertia * ddtheta + dbeta / span - m * xi * ddz
-        xid = L / k
-        xidd = (m * GRAVITY * xi - dk * xid * xid) / k
-        return xid, xidd, dz * xid, ddz * xid * xid + dz * xidd
+        return _pinned_accelerations(xi, L, geometry, self.constraint.span, self.mass)
 
     def takeoff_guard_at(self, Z) -> np.ndarray:
         """:meth:`takeoff_guard` at the states ``Z`` (2, N), (N,)."""
