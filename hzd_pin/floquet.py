@@ -14,6 +14,8 @@ The pieces
 * :func:`project_monodromy` -- the reduced monodromy ``D = Q_perp^T M Q_perp`` of eq. (16).
 * :func:`floquet_multipliers` -- the nontrivial Floquet multipliers (eigenvalues of ``D``),
   with the diagnostics ``trivial`` and ``flow_residual``, as a :class:`FloquetResult`.
+* :func:`stability_margins` -- smooth inequality rows equivalent to ``max |Lambda| <= r``
+  (the optimizer's form of the stability constraint (23)).
 * :func:`finite_difference_jacobian` -- central differences of a step or Poincare map,
   the paper's independent check of the Floquet result.
 
@@ -52,6 +54,7 @@ __all__ = [
     "FD_SCALE_FLOOR",
     "GRAZING_TOL",
     "METHODS",
+    "STABILITY_ROWS",
     "FloquetResult",
     "GrazingError",
     "finite_difference_jacobian",
@@ -60,6 +63,7 @@ __all__ = [
     "orthogonal_complement",
     "project_monodromy",
     "saltation_matrix",
+    "stability_margins",
 ]
 
 _EPS = np.finfo(float).eps
@@ -85,6 +89,10 @@ _SORT_DECIMALS = 12
 
 class GrazingError(HzdPinError, ValueError):
     """The orbit crosses a guard (almost) tangentially: the saltation matrix is unbounded."""
+
+
+# the rows of stability_margins: three for the dominant cluster, one for the other multipliers
+STABILITY_ROWS = 4
 
 
 # ------------------------------------------------------------------ validation helpers
@@ -427,6 +435,57 @@ def floquet_multipliers(M, flow, method: str = "projection") -> FloquetResult:
 
 
 # ------------------------------------------------------------------ finite differences
+def stability_margins(multipliers, bound: float) -> np.ndarray:
+    """Four inequality rows, all ``>= 0`` iff ``max |Lambda| <= bound``: constraint (23) in a
+    form that is smooth where the dominant multipliers are (nearly) a double root.
+
+    ``max |Lambda|`` itself is not: the optimum of a stability-constrained gait tends to sit
+    where the two largest multipliers meet (measured on peat at 2 m/s: a pair 0.990 +- 0.039j,
+    and two reals 1.042 / 1.028 about to meet), and there each one's modulus has a
+    square-root branch point -- its finite-difference gradient is huge and changes with the
+    step, and SLSQP's iterates bounced across the bound (|Lambda| 0.98 <-> 1.2).  The sum
+    ``T`` and the product ``D`` of the two (a conjugate pair, or the two largest reals) are
+    smooth there, and the Jury (Schur-Cohn) conditions of the quadratic
+    ``z^2 - T z + D`` with radius ``r`` -- both roots inside ``|z| < r`` iff
+    ``D < r^2`` and ``r^2 -+ r T + D > 0`` -- are linear in ``(T, D)``::
+
+        [(r^2 - D) / 2r,  (r^2 - r T + D) / 2r,  (r^2 + r T + D) / 2r,  r - max |rest|]
+
+    (divided by ``2 r``: near the bound a pair of modulus ``rho`` gives ``r - rho`` to first
+    order).  When the largest multiplier is real and the next two are a conjugate pair, the
+    cluster is ``(Lambda_1, 0)``: the rows are ``r/2, (r - Lambda_1)/2, (r + Lambda_1)/2``.
+    The last row, the other multipliers' largest modulus, is the old non-smooth form, for
+    multipliers well inside the dominant ones.
+
+    Parameters
+    ----------
+    multipliers : array_like, complex
+        The nontrivial multipliers of a real monodromy (conjugate pairs complete, real ones
+        with zero imaginary part, as ``numpy.linalg.eigvals`` returns them), any order.
+    bound : float
+        ``r > 0``.
+
+    Returns
+    -------
+    ndarray, shape (STABILITY_ROWS,)
+    """
+    r = float(bound)
+    if not r > 0.0:
+        raise ValueError(f"bound must be > 0, got {bound!r}")
+    lam = _sorted_by_modulus(np.atleast_1d(np.asarray(multipliers, dtype=complex)))
+    if lam.size == 0:
+        raise ValueError("no multipliers")
+    if lam[0].imag != 0.0:  # a conjugate pair dominates (sorted: +imag first)
+        pair, rest = (lam[0], np.conj(lam[0])), np.delete(lam, [0, int(np.argmin(np.abs(lam - np.conj(lam[0]))))])
+    elif lam.size > 1 and lam[1].imag == 0.0:
+        pair, rest = (lam[0], lam[1]), lam[2:]
+    else:
+        pair, rest = (lam[0], 0.0), lam[1:]
+    T, D = float((pair[0] + pair[1]).real), float((pair[0] * pair[1]).real)
+    return np.array([(r * r - D) / (2.0 * r), (r * r - r * T + D) / (2.0 * r), (r * r + r * T + D) / (2.0 * r),
+                     r - (float(np.abs(rest).max()) if rest.size else 0.0)])
+
+
 def finite_difference_jacobian(step_map: Callable[[np.ndarray], np.ndarray], z,
                                step=FD_RELATIVE_STEP) -> np.ndarray:
     """Central-difference Jacobian of a map ``R^n -> R^m`` (e.g. a Poincare map).

@@ -50,7 +50,7 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
-from .floquet import floquet_multipliers, monodromy_from_pieces
+from .floquet import STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
 from .gait_builder import phase_work
 from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
@@ -79,7 +79,10 @@ FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation 
 MIN_PHASE_DURATION = 0.02  # s; a phase shorter than this is not a phase of a running gait
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h9, h10 as written in the paper (>= 0): the flight feet end on the ground
-FLOQUET_SCALE = 0.01  # h_Lambda in units of 0.01 of |Lambda|
+# the rows of floquet.stability_margins (one group in check's margins)
+FLOQUET_ROW_NAMES = ("dominant pair: r^2 - det", "dominant pair: p(r)", "dominant pair: p(-r)",
+                     "other multipliers: r - |Lambda|")
+FLOQUET_SCALE = 0.01  # h_Lambda's rows (floquet.stability_margins, ~ r - |Lambda| near the bound) in units of 0.01
 # h_Lambda's Jacobian row needs the fundamental matrix of every perturbed segment (the variational
 # equations: 56 % of a compliant Jacobian).  Where the bound is slack by more than this (in |Lambda|)
 # the row is not recomputed: it keeps its last computed value (zero before the first), the other
@@ -512,18 +515,24 @@ class GaitProblem:
         ineq = np.concatenate([seg_s.samples, seg_f.samples, end_in, impact])
         max_abs = np.nan
         if self.options.max_floquet is not None and (seg_s.phi is None or seg_f.phi is None):
-            ineq = np.append(ineq, np.nan)  # a lazy Jacobian column (see FLOQUET_LAZY_MARGIN)
+            ineq = np.append(ineq, np.full(STABILITY_ROWS, np.nan))  # a lazy Jacobian column (FLOQUET_LAZY_MARGIN)
         elif self.options.max_floquet is not None:
             try:
                 z_to, phi_s = self._contact_piece(run, seg_s, t_s)
                 z_ld, phi_f = self._landing_piece(run, seg_f)
                 M = monodromy_from_pieces([run.saltation_landing(z_ld, surface=True), phi_s, run.saltation_takeoff(z_to),
                                            phi_f])
-                max_abs = floquet_multipliers(M, run.flight(0.0, z_ld)).max_abs
+                floquet = floquet_multipliers(M, run.flight(0.0, z_ld))
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
                 return self._failed(f"monodromy: {exc}")
+            max_abs = floquet.max_abs
+            # h_Lambda (23) as the smooth rows of stability_margins (the dominant pair's Jury
+            # conditions), not bound - max|Lambda|: measured from the same start (cold peat 2 m/s,
+            # stage 2), SLSQP's iterates bounced across the bound with the one non-smooth row
+            # (|Lambda| 0.98 <-> 1.2, CoT 0.2185 after 60 iterations) and kept to it with these
+            # (0.997-1.001 from iteration 20 on, CoT 0.1837)
             bound = self.options.max_floquet - self.options.floquet_backoff
-            ineq = np.append(ineq, (bound - max_abs) / FLOQUET_SCALE)
+            ineq = np.append(ineq, stability_margins(floquet.multipliers, bound) / FLOQUET_SCALE)
         positive = seg_s.positive_work + seg_f.positive_work
         cot = positive / (m * GRAVITY * max(step_length, 1e-3))
         return {"ok": True, "message": "ok", "cot": cot, "eq": eq, "ineq": ineq, "step_length": step_length,
@@ -692,10 +701,10 @@ class GaitProblem:
         Je = np.column_stack([columns[i][1] for i in range(n)])
         Ji = np.column_stack([columns[i][2] for i in range(n)])
         if lazy:
-            Ji[-1] = 0.0 if self._floquet_row is None else self._floquet_row
+            Ji[-STABILITY_ROWS:] = 0.0 if self._floquet_row is None else self._floquet_row
             self.floquet_rows_reused += 1
         elif bound is not None and base["ok"]:
-            self._floquet_row = Ji[-1].copy()
+            self._floquet_row = Ji[-STABILITY_ROWS:].copy()
         return g, Je, Ji
 
     def _columns(self, x, base, indices, variational: bool | None = None) -> dict:
@@ -791,7 +800,7 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
     ineq += end_in
     ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate >= 0.05 m/s"])
     if problem.options.max_floquet is not None:
-        ineq.append("h_Lambda max |Floquet multiplier|")
+        ineq += [f"h_Lambda max |Floquet multiplier| ({row})" for row in FLOQUET_ROW_NAMES]
     return eq, ineq
 
 

@@ -31,6 +31,7 @@ from hzd_pin.floquet import (
     FD_RELATIVE_STEP,
     GRAZING_TOL,
     METHODS,
+    STABILITY_ROWS,
     FloquetResult,
     GrazingError,
     finite_difference_jacobian,
@@ -39,6 +40,7 @@ from hzd_pin.floquet import (
     orthogonal_complement,
     project_monodromy,
     saltation_matrix,
+    stability_margins,
 )
 
 G = 9.81  # m/s^2
@@ -851,3 +853,63 @@ def test_finite_difference_jacobian():
 def test_finite_difference_jacobian_errors(kwargs, match):
     with pytest.raises(ValueError, match=match):
         finite_difference_jacobian(**kwargs)
+
+
+# ------------------------------------------------------------ stability_margins (constraint 23)
+@pytest.mark.parametrize("seed", range(4))
+def test_stability_margins_hold_exactly_when_max_modulus_is_within_the_bound(seed):
+    """All rows >= 0 iff max |Lambda| <= r, on random real matrices of every size (the Jury
+    conditions of the dominant pair plus the rest's max modulus are an exact reformulation)."""
+    rng = np.random.default_rng(seed)
+    checked = 0
+    for _ in range(2000):
+        n = int(rng.integers(1, 7))
+        lam = np.linalg.eigvals(rng.normal(size=(n, n)) * rng.uniform(0.05, 0.8))
+        r = rng.uniform(0.3, 1.5)
+        if abs(np.abs(lam).max() - r) < 1e-9:
+            continue  # on the boundary: either answer is right to rounding
+        rows = stability_margins(rng.permutation(lam), r)  # any input order
+        assert rows.shape == (STABILITY_ROWS,)
+        assert bool(np.all(rows > 0)) == bool(np.abs(lam).max() < r)
+        checked += 1
+    assert checked > 1900
+
+
+def test_stability_margins_are_r_minus_modulus_to_first_order_for_a_pair():
+    r, eps = 0.9, 1e-4
+    lam = (r - eps) * np.exp(1j * np.array([0.7, -0.7]))
+    rows = stability_margins(np.append(lam, [0.3, -0.1]), r)
+    assert rows[0] == pytest.approx(eps, rel=1e-3)
+    assert rows[3] == pytest.approx(r - 0.3)
+    assert rows[1] > 0 and rows[2] > 0
+
+
+def _colliding(s):
+    """Multipliers of a real matrix whose two largest, 0.95 +- sqrt(s), meet at s = 0 (a
+    conjugate pair for s < 0, two reals for s > 0), beside a fixed pair of modulus 0.3."""
+    A = np.zeros((4, 4))
+    A[:2, :2] = [[0.95, 1.0], [s, 0.95]]
+    A[2:, 2:] = 0.3 * np.array([[np.cos(1.0), -np.sin(1.0)], [np.sin(1.0), np.cos(1.0)]])
+    return np.linalg.eigvals(A)
+
+
+def test_stability_margins_are_smooth_where_the_dominant_multipliers_meet():
+    """Through the collision at s = 0 max |Lambda| has a square-root branch point (its slope
+    from the real side is 1 / (2 sqrt(s))); the rows are linear in s there (T = 1.9,
+    D = 0.9025 - s): their difference quotients agree on both sides and at every step."""
+    r = 1.0
+    for h in (1e-3, 1e-5, 1e-7):
+        left = (stability_margins(_colliding(0.0), r) - stability_margins(_colliding(-h), r)) / h
+        right = (stability_margins(_colliding(h), r) - stability_margins(_colliding(0.0), r)) / h
+        np.testing.assert_allclose(left, right, atol=1e-6)
+        np.testing.assert_allclose(right[:3], [1.0 / (2 * r), -1.0 / (2 * r), -1.0 / (2 * r)], atol=1e-6)
+        assert right[3] == pytest.approx(0.0, abs=1e-6)
+    slope = [(np.abs(_colliding(h)).max() - 0.95) / h for h in (1e-3, 1e-5)]
+    assert slope[1] > 9 * slope[0]  # the old row, max |Lambda|: ~1/(2 sqrt(h))
+
+
+def test_stability_margins_input_errors():
+    with pytest.raises(ValueError, match="bound"):
+        stability_margins([0.5], 0.0)
+    with pytest.raises(ValueError, match="no multipliers"):
+        stability_margins([], 1.0)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from hzd_pin.floquet import STABILITY_ROWS
 from hzd_pin.ground import load_ground
 from hzd_pin.optimization import (FD_RELATIVE_STEP, GaitProblem, OptimizationOptions, initial_decision_vector,
                                   restore_feasibility,
@@ -77,14 +78,15 @@ def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monke
     assert not isinstance(ode["segments"][1].sol, zero_dynamics.FlightArc)
     # measured: eq 9e-10 / 9e-9, other rows 8e-9 / 9e-9, CoT 4e-12 / 5e-11 relative, |Lambda| 9e-9 / 1e-9 (rigid / peat)
     np.testing.assert_allclose(arc["eq"], ode["eq"], rtol=0, atol=1e-7)
-    np.testing.assert_allclose(arc["ineq"][:-1], ode["ineq"][:-1], rtol=0, atol=1e-7)  # the last: h_Lambda
+    K = STABILITY_ROWS  # the last rows: h_Lambda
+    np.testing.assert_allclose(arc["ineq"][:-K], ode["ineq"][:-K], rtol=0, atol=1e-7)
     assert arc["cot"] == pytest.approx(ode["cot"], rel=1e-9)
     assert arc["max_abs"] == pytest.approx(ode["max_abs"], abs=5e-8)
 
 
 def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
-    """FLOQUET_LAZY_MARGIN: slack by more than the margin, the Jacobian's h_Lambda row is the last
-    computed one and every other row is exactly the Jacobian without the stability constraint (plain
+    """FLOQUET_LAZY_MARGIN: slack by more than the margin, the Jacobian's h_Lambda rows are the last
+    computed ones and every other row is exactly the Jacobian without the stability constraint (plain
     segments, no fundamental matrices); within the margin the row is computed afresh."""
     from hzd_pin import optimization
     from hzd_pin.gait import load_gait
@@ -98,7 +100,9 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
     assert 0.1 < slack < 0.2
     monkeypatch.setattr(optimization, "FLOQUET_LAZY_MARGIN", 2 * slack)  # within the margin: computed
     g, Je, Ji = prob.jacobians(x)
-    assert prob.floquet_rows_reused == 0 and np.all(np.isfinite(Ji[-1])) and np.abs(Ji[-1]).max() > 0
+    K = STABILITY_ROWS
+    rows = Ji[-K:]
+    assert prob.floquet_rows_reused == 0 and np.all(np.isfinite(rows)) and np.abs(rows).max() > 0
     # the row against a forward difference with a 10x smaller step (not a central one: the gait
     # sits on its take-off guard, where max |Lambda| of the fixed-duration segments has a kink --
     # measured d|Lambda|/d alpha_ssp[0, 3]: 1.453 forward, 1.740 backward, for steps 1e-4 .. 1e-6)
@@ -106,26 +110,27 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
     h = 0.1 * FD_RELATIVE_STEP * max(abs(x[i]), prob.x_scale[i])
     xp = x.copy()
     xp[i] += h
-    forward = -(prob.evaluate(xp)["max_abs"] - prob.evaluate(x)["max_abs"]) / h / optimization.FLOQUET_SCALE
-    assert Ji[-1, i] == pytest.approx(forward, rel=2e-3)
+    forward = (prob.evaluate(xp)["ineq"][-K:] - prob.evaluate(x)["ineq"][-K:]) / h
+    assert np.abs(forward).max() > 0
+    np.testing.assert_allclose(rows[:, i], forward, rtol=2e-3, atol=2e-3 * np.abs(forward).max())
     monkeypatch.setattr(optimization, "FLOQUET_LAZY_MARGIN", 0.5 * slack)  # far inside: reused
     free = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions())
     g_free, Je_free, Ji_free = free.jacobians(x)
     for workers in (1, 2):
         lazy = GaitProblem(robot, load_ground("peat"), gait.speed,
                            OptimizationOptions(max_floquet=1.1, jacobian_workers=workers))
-        lazy._floquet_row = Ji[-1].copy()
+        lazy._floquet_row = rows.copy()
         g2, Je2, Ji2 = lazy.jacobians(x)
         assert lazy.floquet_rows_reused == 1
-        assert np.array_equal(Ji2[-1], Ji[-1])
-        assert np.array_equal(g2, g_free) and np.array_equal(Je2, Je_free) and np.array_equal(Ji2[:-1], Ji_free)
+        assert np.array_equal(Ji2[-K:], rows)
+        assert np.array_equal(g2, g_free) and np.array_equal(Je2, Je_free) and np.array_equal(Ji2[:-K], Ji_free)
     fresh = GaitProblem(robot, load_ground("peat"), gait.speed, options)
-    assert np.array_equal(fresh.jacobians(x)[2][-1], np.zeros(len(x)))  # nothing computed yet: zero
+    assert np.array_equal(fresh.jacobians(x)[2][-K:], np.zeros((K, len(x))))  # nothing computed yet: zero
     rigid_gait = load_gait(BUNDLED / "rigid_2.0.json")  # on rigid ground the row is always computed
     rigid = GaitProblem(robot, load_ground("rigid"), rigid_gait.speed, options)
     x = decision_vector_from_gait(rigid, rigid_gait)
     assert 1.1 - rigid.evaluate(x)["max_abs"] > 0.5 * slack
-    assert np.abs(rigid.jacobians(x)[2][-1]).max() > 0 and rigid.floquet_rows_reused == 0
+    assert np.abs(rigid.jacobians(x)[2][-K:]).max() > 0 and rigid.floquet_rows_reused == 0
 
 
 @pytest.mark.parametrize("which", ["alpha_ssp[0, 3]", "z_ssp[0]", "t_ssp", "z_flight[2]", "t_flight"])
