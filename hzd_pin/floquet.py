@@ -454,8 +454,18 @@ def stability_margins(multipliers, bound: float) -> np.ndarray:
     (divided by ``2 r``: near the bound a pair of modulus ``rho`` gives ``r - rho`` to first
     order).  When the largest multiplier is real and the next two are a conjugate pair, the
     cluster is ``(Lambda_1, 0)``: the rows are ``r/2, (r - Lambda_1)/2, (r + Lambda_1)/2``.
-    The last row, the other multipliers' largest modulus, is the old non-smooth form, for
-    multipliers well inside the dominant ones.
+    The last row, the other multipliers' largest modulus, is redundant (the largest multiplier
+    is always in the cluster, so the first three already imply max |Lambda| <= r); it is kept
+    because the measured optimizations (session 11) ran with it, and it is slack by at least
+    ``|Lambda_1| - |Lambda_rest|`` wherever the bound holds.
+
+    Scale: the binding row is ``r - rho`` to first order for a dominant conjugate pair of
+    modulus ``rho``, ``(r - Lambda_1) / 2`` for a real one followed by a pair, and
+    ``(r - Lambda_1)(r - Lambda_2) / 2r`` for two reals -- small where the second is close to
+    ``r`` too, but there the first row, ``(r^2 - Lambda_1 Lambda_2) / 2r``, binds with slope
+    ~1/2.  The rows jump (staying >= 0 exactly when the bound holds) where the cluster changes:
+    a real multiplier overtaking a pair, or the pair behind a dominant real splitting into two
+    reals -- by O(r - |Lambda_1|), so not on the bound itself.
 
     Parameters
     ----------

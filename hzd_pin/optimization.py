@@ -83,11 +83,11 @@ FOOT_CLEARANCE = 0.0  # m; h9, h10 as written in the paper (>= 0): the flight fe
 FLOQUET_ROW_NAMES = ("dominant pair: r^2 - det", "dominant pair: p(r)", "dominant pair: p(-r)",
                      "other multipliers: r - |Lambda|")
 FLOQUET_SCALE = 0.01  # h_Lambda's rows (floquet.stability_margins, ~ r - |Lambda| near the bound) in units of 0.01
-# h_Lambda's Jacobian row needs the fundamental matrix of every perturbed segment (the variational
+# h_Lambda's Jacobian rows need the fundamental matrix of every perturbed segment (the variational
 # equations: 56 % of a compliant Jacobian).  Where the bound is slack by more than this (in |Lambda|)
-# the row is not recomputed: it keeps its last computed value (zero before the first), the other
-# rows are exact (forward differences of plain segments) and so is h_Lambda's value at every point.
-# Inside the margin, and whenever the bound is violated, the row is computed as before.  Compliant
+# the rows are not recomputed: they keep their last computed values (zero before the first), the other
+# rows are exact (forward differences of plain segments) and so are h_Lambda's values at every point.
+# Inside the margin, and whenever the bound is violated, the rows are computed as before.  Compliant
 # ground only: the rigid stance's Phi is 2 x 2 and the row ~10 % of a Jacobian (measured 1.87 vs
 # 1.70 s), not worth a path through stale rows
 FLOQUET_LAZY_MARGIN = 0.05
@@ -429,7 +429,7 @@ class GaitProblem:
         n_eq = 6 + n_s + 3 + 16 + len(rows_eq)
         n_path = CONSTRAINT_CELLS * (len(SSP_CONSTRAINTS) + len(FLIGHT_CONSTRAINTS))
         n_in = (n_path + len(rows_in) + (len(RIGID_IMPACT_CONSTRAINTS) if self.kind == "rigid" else 1)
-                + (self.options.max_floquet is not None))
+                + (STABILITY_ROWS if self.options.max_floquet is not None else 0))
         return n_eq, n_in
 
     # ----------------------------------------------------------- contact ends
@@ -800,7 +800,7 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
     ineq += end_in
     ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate >= 0.05 m/s"])
     if problem.options.max_floquet is not None:
-        ineq += [f"h_Lambda max |Floquet multiplier| ({row})" for row in FLOQUET_ROW_NAMES]
+        ineq += [f"h_Lambda stability rows ({row})" for row in FLOQUET_ROW_NAMES]
     return eq, ineq
 
 
@@ -1224,8 +1224,10 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
               "objective_scale": problem.options.objective_scale,
               "derivatives": "forward differences, block-sparse over the two shooting segments"
                              + ("" if problem.options.max_floquet is None or problem.kind == "rigid" else
-                                f"; the h_Lambda row reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
+                                f"; the h_Lambda rows reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
                                 "below its bound"),
+              "stability_constraint": None if problem.options.max_floquet is None else
+              "floquet.stability_margins: Jury conditions of the dominant multiplier pair + r - max|rest|",
               "package_version": __version__}
     if result is not None:
         solver.update({"iterations": result.iterations, "evaluations": result.evaluations,

@@ -328,6 +328,26 @@ def test_bad_speed(robot):
                       np.zeros(66))
 
 
+@pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
+def test_sizes_count_the_stability_rows(robot, name):
+    """With the bound, a failed evaluation's residuals (what a failed Jacobian column is differenced
+    against) have the shape of a successful one and of the names: the STABILITY_ROWS rows of h_Lambda."""
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import _constraint_names, decision_vector_from_gait
+
+    gait = load_gait(BUNDLED / f"{name}.json")
+    prob = GaitProblem(robot, load_ground("rigid" if name.startswith("rigid") else "peat"), gait.speed,
+                       OptimizationOptions(max_floquet=1.0))
+    out = prob.evaluate(decision_vector_from_gait(prob, gait))
+    failed = prob._failed("a failed integration")
+    names_eq, names_in = _constraint_names(prob)
+    assert out["ok"] and not failed["ok"]
+    free = GaitProblem(robot, prob.ground, gait.speed, OptimizationOptions())
+    assert prob.sizes == (free.sizes[0], free.sizes[1] + STABILITY_ROWS)
+    assert out["eq"].shape == failed["eq"].shape == (len(names_eq),) == (prob.sizes[0],)
+    assert out["ineq"].shape == failed["ineq"].shape == (len(names_in),) == (prob.sizes[1],)
+
+
 def test_constraint_names_match_the_residuals(problem):
     from hzd_pin.optimization import _constraint_names
 
