@@ -55,6 +55,7 @@ __all__ = [
     "GRAZING_TOL",
     "METHODS",
     "STABILITY_ROWS",
+    "STABILITY_ROW_NAMES",
     "FloquetResult",
     "GrazingError",
     "finite_difference_jacobian",
@@ -92,7 +93,9 @@ class GrazingError(HzdPinError, ValueError):
 
 
 # the rows of stability_margins: three for the dominant cluster, one for the other multipliers
-STABILITY_ROWS = 4
+STABILITY_ROW_NAMES = ("dominant pair: r^2 - det", "dominant pair: p(r)", "dominant pair: p(-r)",
+                       "other multipliers: r - |Lambda|")
+STABILITY_ROWS = len(STABILITY_ROW_NAMES)
 
 
 # ------------------------------------------------------------------ validation helpers
@@ -434,7 +437,7 @@ def floquet_multipliers(M, flow, method: str = "projection") -> FloquetResult:
     )
 
 
-# ------------------------------------------------------------------ finite differences
+# ------------------------------------------------------------------ the stability constraint
 def stability_margins(multipliers, bound: float) -> np.ndarray:
     """Four inequality rows, all ``>= 0`` iff ``max |Lambda| <= bound``: constraint (23) in a
     form that is smooth where the dominant multipliers are (nearly) a double root.
@@ -496,6 +499,7 @@ def stability_margins(multipliers, bound: float) -> np.ndarray:
                      r - (float(np.abs(rest).max()) if rest.size else 0.0)])
 
 
+# ------------------------------------------------------------------ finite differences
 def finite_difference_jacobian(step_map: Callable[[np.ndarray], np.ndarray], z,
                                step=FD_RELATIVE_STEP) -> np.ndarray:
     """Central-difference Jacobian of a map ``R^n -> R^m`` (e.g. a Poincare map).

@@ -50,7 +50,7 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
 
-from .floquet import STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
+from .floquet import STABILITY_ROW_NAMES, STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
 from .gait_builder import phase_work
 from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
@@ -79,9 +79,6 @@ FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation 
 MIN_PHASE_DURATION = 0.02  # s; a phase shorter than this is not a phase of a running gait
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
 FOOT_CLEARANCE = 0.0  # m; h9, h10 as written in the paper (>= 0): the flight feet end on the ground
-# the rows of floquet.stability_margins (one group in check's margins)
-FLOQUET_ROW_NAMES = ("dominant pair: r^2 - det", "dominant pair: p(r)", "dominant pair: p(-r)",
-                     "other multipliers: r - |Lambda|")
 FLOQUET_SCALE = 0.01  # h_Lambda's rows (floquet.stability_margins, ~ r - |Lambda| near the bound) in units of 0.01
 # h_Lambda's Jacobian rows need the fundamental matrix of every perturbed segment (the variational
 # equations: 56 % of a compliant Jacobian).  Where the bound is slack by more than this (in |Lambda|)
@@ -424,13 +421,9 @@ class GaitProblem:
 
     @property
     def sizes(self):
-        n_s = self.layout.n_ssp
-        rows_eq, rows_in = self.endpoint_names()
-        n_eq = 6 + n_s + 3 + 16 + len(rows_eq)
-        n_path = CONSTRAINT_CELLS * (len(SSP_CONSTRAINTS) + len(FLIGHT_CONSTRAINTS))
-        n_in = (n_path + len(rows_in) + (len(RIGID_IMPACT_CONSTRAINTS) if self.kind == "rigid" else 1)
-                + (STABILITY_ROWS if self.options.max_floquet is not None else 0))
-        return n_eq, n_in
+        """(equality rows, inequality rows): counted from their names, the one list of the rows."""
+        names_eq, names_in = _constraint_names(self)
+        return len(names_eq), len(names_in)
 
     # ----------------------------------------------------------- contact ends
     def endpoint_names(self) -> tuple[list, list]:
@@ -800,7 +793,7 @@ def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
     ineq += end_in
     ineq += (list(RIGID_IMPACT_CONSTRAINTS) if problem.kind == "rigid" else ["touchdown penetration rate >= 0.05 m/s"])
     if problem.options.max_floquet is not None:
-        ineq += [f"h_Lambda stability rows ({row})" for row in FLOQUET_ROW_NAMES]
+        ineq += [f"h_Lambda stability rows ({row})" for row in STABILITY_ROW_NAMES]  # one group in check
     return eq, ineq
 
 
