@@ -197,6 +197,14 @@ class OptimizationOptions:
     min_flight_time: float = 0.0
     step: StepOptions = field(default_factory=lambda: StepOptions(rtol=1e-9, atol=1e-11))
     verbose: int = 0
+    # compliant ground, inside the bound: h_Lambda's rows by finite differences (the variational
+    # equations in every SSP column: ~40 % of a Jacobian) in every floquet_row_refresh-th Jacobian,
+    # by Broyden's secant update of the last rows in between (GaitProblem._secant_row); outside
+    # the bound always exact; 1: always exact.  Measured, peat 2 m/s, --jobs 2 (session 12): warm
+    # start 2.0 -> 2.1 m/s 41.3 -> 31.6 s (median of 3), CoT 0.1751 both, 18 iterations both; cold
+    # start 315 -> 310 s, CoT 0.1855 -> 0.1803 (one run each; with the update outside the bound too
+    # the cold start's restoration onto the bound went astray: CoT 0.473)
+    floquet_row_refresh: int = 2
     # processes that share the finite-difference columns of one Jacobian (this one + forked copies;
     # POSIX only, else 1).  1 in studies, whose workers are already one optimization per core
     jacobian_workers: int = 1
@@ -241,6 +249,11 @@ class GaitProblem:
         # h_Lambda's last computed Jacobian row, and how many Jacobians reused it (FLOQUET_LAZY_MARGIN)
         self._floquet_row: np.ndarray | None = None
         self.floquet_rows_reused = 0
+        # (x, h_Lambda rows, their Jacobian) of the last Jacobian with the rows, and how many
+        # secant updates since the last exact rows (OptimizationOptions.floquet_row_refresh)
+        self._secant = None
+        self._secant_age = 0
+        self.floquet_rows_updated = 0
         m = self.mass
         L = self.layout
         # variable scales (typical sizes) and constraint scales
@@ -660,6 +673,14 @@ class GaitProblem:
         # perturbed segments then need no fundamental matrices
         lazy = bool(bound is not None and self.kind == "compliant" and base["ok"]
                     and bound - base["max_abs"] > FLOQUET_LAZY_MARGIN)
+        # inside the bound, between exact rows (every floquet_row_refresh-th Jacobian), a secant
+        # update of the last ones from h_Lambda's exact values here (OptimizationOptions)
+        refresh = self.options.floquet_row_refresh
+        secant = bool(not lazy and bound is not None and self.kind == "compliant" and base["ok"]
+                      and refresh > 1 and self._secant is not None and self._secant_age < refresh - 1
+                      and base["max_abs"] <= bound and np.all(np.isfinite(base["ineq"][-STABILITY_ROWS:])))
+        rows_here = base["ineq"][-STABILITY_ROWS:].copy() if base["ok"] and bound is not None else None
+        lazy = lazy or secant
         if lazy:
             # the differences are taken against plain segments too (the variational integration
             # takes other steps: its end state differs by ~rtol, a bias of rtol / h in every column)
@@ -693,12 +714,32 @@ class GaitProblem:
         g = np.array([columns[i][0] for i in range(n)])
         Je = np.column_stack([columns[i][1] for i in range(n)])
         Ji = np.column_stack([columns[i][2] for i in range(n)])
-        if lazy:
+        if secant:
+            Ji[-STABILITY_ROWS:] = self._secant_row(x, rows_here)
+            self._secant_age += 1
+            self.floquet_rows_updated += 1
+        elif lazy:
             Ji[-STABILITY_ROWS:] = 0.0 if self._floquet_row is None else self._floquet_row
             self.floquet_rows_reused += 1
         elif bound is not None and base["ok"]:
             self._floquet_row = Ji[-STABILITY_ROWS:].copy()
+            self._secant, self._secant_age = (x.copy(), rows_here, self._floquet_row.copy()), 0
         return g, Je, Ji
+
+    def _secant_row(self, x, rows) -> np.ndarray:
+        """Broyden's update of the last h_Lambda rows (in the scaled variables ``x / x_scale``)
+        to the exact values ``rows`` at ``x``: the rows' change along the step is matched, the
+        rest of the last rows kept."""
+        x0, rows0, J0 = self._secant
+        S = self.x_scale
+        dy = (x - x0) / S
+        Jy = J0 * S
+        if dy @ dy > 0.0:
+            Jy = Jy + np.outer(rows - rows0 - Jy @ dy, dy) / (dy @ dy)
+        J = Jy / S
+        self._secant = (x.copy(), rows, J)
+        self._floquet_row = J.copy()
+        return J
 
     def _columns(self, x, base, indices, variational: bool | None = None) -> dict:
         """``{i: (dCoT/dx_i, deq/dx_i, dineq/dx_i)}`` by forward differences; a variable of one
@@ -1218,7 +1259,10 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
               "derivatives": "forward differences, block-sparse over the two shooting segments"
                              + ("" if problem.options.max_floquet is None or problem.kind == "rigid" else
                                 f"; the h_Lambda rows reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
-                                "below its bound"),
+                                "below its bound"
+                                + ("" if problem.options.floquet_row_refresh <= 1 else
+                                   f", inside it computed in every {problem.options.floquet_row_refresh}-th "
+                                   "Jacobian and Broyden-updated in between")),
               "stability_constraint": None if problem.options.max_floquet is None else
               "floquet.stability_margins: Jury conditions of the dominant multiplier pair + r - max|rest|",
               "package_version": __version__}

@@ -78,11 +78,11 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     return rows
 
 
-def run_case(robot, case: str, init=None, jobs: int = 1):
+def run_case(robot, case: str, init=None, jobs: int = 1, refresh: int = 1):
     ground = load_ground("rigid" if case.startswith("rigid") else "peat")
     t0 = time.perf_counter()
-    problem, result = solve(robot, ground, SPEED, OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs),
-                            init=init)
+    problem, result = solve(robot, ground, SPEED, OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs,
+                                                                      floquet_row_refresh=refresh), init=init)
     wall = time.perf_counter() - t0
     return {"wall_time_s": wall, "success": bool(result.success), "cot": float(result.cot),
             "max_abs": float(problem.evaluate(result.x)["max_abs"]), "iterations": int(result.iterations)}
@@ -95,6 +95,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
     parser.add_argument("--jobs", type=int, default=1, help="processes sharing each Jacobian (default 1)")
     parser.add_argument("--jacobian", action="store_true", help="first the per-Jacobian table (1 vs --jobs)")
+    parser.add_argument("--floquet-row-refresh", type=int, default=1,
+                        help="OptimizationOptions.floquet_row_refresh (1: h_Lambda's rows exact in every Jacobian)")
     parser.add_argument("--lazy-margin", type=float, default=None,
                         help="FLOQUET_LAZY_MARGIN for this run (inf: the h_Lambda row in every Jacobian)")
     args = parser.parse_args(argv)
@@ -119,7 +121,8 @@ def main(argv=None) -> int:
     for case in cases:
         runs = []
         for k in range(args.repeats):
-            runs.append(run_case(robot, case, init if case == "compliant_warm" else None, args.jobs))
+            runs.append(run_case(robot, case, init if case == "compliant_warm" else None, args.jobs,
+                                 args.floquet_row_refresh))
             print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}",
                   file=sys.stderr, flush=True)
         times = [r["wall_time_s"] for r in runs]

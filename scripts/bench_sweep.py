@@ -30,6 +30,7 @@ import shutil
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from hzd_pin.study import StudyParameters, parse_speeds, run_study
@@ -96,13 +97,16 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", default="full,efficiency")
     parser.add_argument("--repeats", type=int, default=1, help="repeats of each run (median reported)")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--chain-length", type=int, default=FULL.chain_length,
+                        help=f"points per chain of the full sweep (default {FULL.chain_length}: one chain per ground)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(exist_ok=True)
     cases = args.cases.split(",")
     rows, results = [], {}
     if "full" in cases:
-        runs = [timed_run(FULL, out / "full", 2) for _ in range(args.repeats)]
+        full = replace(FULL, chain_length=args.chain_length)
+        runs = [timed_run(full, out / "full", 2) for _ in range(args.repeats)]
         median = statistics.median(r["wall_time_s"] for r in runs)
         results["full"] = {"runs": runs, "median_s": median}
         last = runs[-1]

@@ -47,6 +47,61 @@ def test_block_jacobian_equals_full_finite_differences(problem):
         assert g[i] == pytest.approx((full["cot"] - base["cot"]) / h, rel=1e-6, abs=1e-9)
 
 
+def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
+    """floquet_row_refresh = 2: inside the bound, every other Jacobian takes h_Lambda's rows from
+    Broyden's update of the last ones (the rows' change along the step matched exactly), its
+    other rows exactly those of the problem without the bound; the next Jacobian is exact again,
+    and outside the bound every one is."""
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import decision_vector_from_gait
+
+    gait = load_gait(BUNDLED / "compliant_2.0.json")  # max |Lambda| 0.976: within FLOQUET_LAZY_MARGIN of 1
+    K = STABILITY_ROWS
+
+    def problem(bound, refresh):
+        return GaitProblem(robot, load_ground("peat"), gait.speed,
+                           OptimizationOptions(max_floquet=bound, floquet_row_refresh=refresh))
+
+    prob = problem(1.0, 2)
+    x1 = decision_vector_from_gait(prob, gait)
+    step = np.zeros_like(x1)
+    step[[3, 40, prob.layout.t_ssp]] = 1e-4 * prob.x_scale[[3, 40, prob.layout.t_ssp]]
+    x2, x3 = x1 + step, x1 + 2 * step
+    exact = problem(1.0, 1)
+    J1 = prob.jacobians(x1)[2][-K:]
+    assert np.array_equal(J1, exact.jacobians(x1)[2][-K:]) and prob.floquet_rows_updated == 0
+    g2, Je2, Ji2 = prob.jacobians(x2)
+    assert prob.floquet_rows_updated == 1
+    rows = lambda p, x: p.evaluate(x)["ineq"][-K:]  # noqa: E731
+    np.testing.assert_allclose(Ji2[-K:] @ (x2 - x1), rows(prob, x2) - rows(prob, x1), rtol=1e-9, atol=1e-12)
+    assert not np.array_equal(Ji2[-K:], J1)
+    g_free, Je_free, Ji_free = problem(None, 2).jacobians(x2)
+    assert np.array_equal(g2, g_free) and np.array_equal(Je2, Je_free) and np.array_equal(Ji2[:-K], Ji_free)
+    assert np.array_equal(prob.jacobians(x3)[2][-K:], exact.jacobians(x3)[2][-K:])  # exact again
+    assert prob.floquet_rows_updated == 1
+    outside = problem(0.95, 2)  # |Lambda| 0.976 > 0.95: the rows always computed
+    for x in (x1, x2):
+        outside.jacobians(x)
+    assert outside.floquet_rows_updated == 0
+
+
+def test_secant_update_is_broydens(robot):
+    """On an affine map r = A y + b (scaled variables y = x / x_scale) the update matches the
+    step's change exactly and moves the rows toward A in the Frobenius norm (Broyden's property)."""
+    prob = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
+    rng = np.random.default_rng(1)
+    n, K, S = prob.layout.size, STABILITY_ROWS, prob.x_scale
+    A, b = rng.normal(size=(K, n)), rng.normal(size=K)
+    r = lambda x: A @ (x / S) + b  # noqa: E731
+    x0, x1 = rng.normal(size=n), rng.normal(size=n)
+    J0 = rng.normal(size=(K, n)) / S  # a wrong Jacobian in x (dr/dx = A / S)
+    prob._secant = (x0, r(x0), J0)
+    J1 = prob._secant_row(x1, r(x1))
+    np.testing.assert_allclose(J1 @ (x1 - x0), r(x1) - r(x0), rtol=1e-12, atol=1e-12)
+    assert np.linalg.norm(J1 * S - A) < np.linalg.norm(J0 * S - A)
+    assert prob._secant[0] is not x1 and np.array_equal(prob._secant[0], x1)
+
+
 @pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
 def test_jacobian_shared_between_processes_is_identical(robot):
     """jacobian_workers > 1 (forked copies compute shares of the columns) changes nothing."""
