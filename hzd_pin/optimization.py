@@ -1261,8 +1261,8 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
                                 f"; the h_Lambda rows reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
                                 "below its bound"
                                 + ("" if problem.options.floquet_row_refresh <= 1 else
-                                   f", inside it computed in every {problem.options.floquet_row_refresh}-th "
-                                   "Jacobian and Broyden-updated in between")),
+                                   f", inside it computed once per {problem.options.floquet_row_refresh} "
+                                   "Jacobians and Broyden-updated in between")),
               "stability_constraint": None if problem.options.max_floquet is None else
               "floquet.stability_margins: Jury conditions of the dominant multiplier pair + r - max|rest|",
               "package_version": __version__}
