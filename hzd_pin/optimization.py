@@ -88,6 +88,10 @@ FLOQUET_SCALE = 0.01  # h_Lambda's rows (floquet.stability_margins, ~ r - |Lambd
 # ground only: the rigid stance's Phi is 2 x 2 and the row ~10 % of a Jacobian (measured 1.87 vs
 # 1.70 s), not worth a path through stale rows
 FLOQUET_LAZY_MARGIN = 0.05
+# the secant rows (OptimizationOptions.floquet_row_refresh) only across a step at least this long in
+# some scaled variable: its rank-1 term divides the rows' change by |dy|^2, so over steps shorter than
+# the finite differences' (FD_RELATIVE_STEP) the integrator's noise in the rows would dominate it
+SECANT_MIN_STEP = 10 * FD_RELATIVE_STEP
 # m/s; the landing foot must approach the ground: at zero speed the landing is grazing (the
 # guard's rate vanishes), the saltation matrix is undefined and perturbed steps miss the ground
 MIN_TOUCHDOWN_SPEED = 0.05
@@ -199,12 +203,16 @@ class OptimizationOptions:
     verbose: int = 0
     # compliant ground, inside the bound: h_Lambda's rows by finite differences (the variational
     # equations in every SSP column: ~40 % of a Jacobian) in every floquet_row_refresh-th Jacobian,
-    # by Broyden's secant update of the last rows in between (GaitProblem._secant_row); outside
-    # the bound always exact; 1: always exact.  Measured, peat 2 m/s, --jobs 2 (session 12): warm
-    # start 2.0 -> 2.1 m/s 41.3 -> 31.6 s (median of 3), CoT 0.1751 both, 18 iterations both; cold
-    # start 315 -> 310 s, CoT 0.1855 -> 0.1803 (one run each; with the update outside the bound too
-    # the cold start's restoration onto the bound went astray: CoT 0.473)
-    floquet_row_refresh: int = 2
+    # by Broyden's secant update of the last rows in between (GaitProblem._secant_row), seeded only
+    # by the previous Jacobian's rows when those were inside the bound too, and only across steps of
+    # at least SECANT_MIN_STEP; outside the bound always exact; 1 (default): always exact.
+    # Measured, peat 2 m/s, --jobs 2 (session 12), against 1: warm start 2.0 -> 2.1 m/s 41.3 s, CoT
+    # 0.1751, 18 iterations; with 2 (this rule) 36.5 s, CoT 0.1762, 23 iterations (medians of 3); with
+    # 2 before the seed / step rules 31.6 s, 0.1751, 18 -- but its 32-point sweep took 1553 s against
+    # 1563 s (each point's SLSQP path moved: no net gain), and its cold start 310 s / CoT 0.1803
+    # against 315 s / 0.1855 with a stage 2 that wandered outside the bound (|Lambda| up to 1.13).
+    # Not faster where it counts, a changed path: not the default
+    floquet_row_refresh: int = 1
     # processes that share the finite-difference columns of one Jacobian (this one + forked copies;
     # POSIX only, else 1).  1 in studies, whose workers are already one optimization per core
     jacobian_workers: int = 1
@@ -676,10 +684,13 @@ class GaitProblem:
         # inside the bound, between exact rows (every floquet_row_refresh-th Jacobian), a secant
         # update of the last ones from h_Lambda's exact values here (OptimizationOptions)
         refresh = self.options.floquet_row_refresh
-        secant = bool(not lazy and bound is not None and self.kind == "compliant" and base["ok"]
-                      and refresh > 1 and self._secant is not None and self._secant_age < refresh - 1
-                      and base["max_abs"] <= bound and np.all(np.isfinite(base["ineq"][-STABILITY_ROWS:])))
         rows_here = base["ineq"][-STABILITY_ROWS:].copy() if base["ok"] and bound is not None else None
+        inside = bool(bound is not None and base["ok"] and base["max_abs"] <= bound and np.all(np.isfinite(rows_here)))
+        secant = bool(not lazy and inside and self.kind == "compliant" and refresh > 1 and self._secant is not None
+                      and self._secant_age < refresh - 1
+                      and np.max(np.abs((x - self._secant[0]) / self.x_scale)) >= SECANT_MIN_STEP)
+        if lazy:
+            self._secant = None  # a reused far-inside row is no seed: the next rows near the bound are exact
         lazy = lazy or secant
         if lazy:
             # the differences are taken against plain segments too (the variational integration
@@ -689,6 +700,7 @@ class GaitProblem:
                                                            self._segment(run, "flight", x[L.z_flight],
                                                                          x[L.t_flight], False)))
             lazy = plain["ok"]
+            secant = secant and lazy  # else the columns below are variational: the exact rows
             base = plain if lazy else base
         variational = bound is not None and not lazy
         workers = min(self.options.jacobian_workers, n) if base["ok"] and _CAN_FORK else 1
@@ -723,7 +735,10 @@ class GaitProblem:
             self.floquet_rows_reused += 1
         elif bound is not None and base["ok"]:
             self._floquet_row = Ji[-STABILITY_ROWS:].copy()
-            self._secant, self._secant_age = (x.copy(), rows_here, self._floquet_row.copy()), 0
+            # exact rows inside the bound seed the next Jacobian's update; outside it, none
+            seed = inside and np.all(np.isfinite(self._floquet_row))
+            self._secant = (x.copy(), rows_here, self._floquet_row.copy()) if seed else None
+            self._secant_age = 0
         return g, Je, Ji
 
     def _secant_row(self, x, rows) -> np.ndarray:
@@ -1261,8 +1276,8 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
                                 f"; the h_Lambda rows reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
                                 "below its bound"
                                 + ("" if problem.options.floquet_row_refresh <= 1 else
-                                   f", inside it computed once per {problem.options.floquet_row_refresh} "
-                                   "Jacobians and Broyden-updated in between")),
+                                   f"; inside the bound computed once per {problem.options.floquet_row_refresh} "
+                                   "Jacobians and Broyden-updated in between, exact outside it")),
               "stability_constraint": None if problem.options.max_floquet is None else
               "floquet.stability_margins: Jury conditions of the dominant multiplier pair + r - max|rest|",
               "package_version": __version__}

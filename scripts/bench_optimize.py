@@ -31,6 +31,7 @@ import json
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from hzd_pin.gait import load_gait
@@ -63,8 +64,9 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     for kind, ground in (("rigid", "rigid"), ("compliant", "peat")):
         times = {}
         for workers in (1, jobs):
+            # exact rows in every repeat (the secant rows would make every other repeat cheaper)
             problem = GaitProblem(robot, load_ground(ground), SPEED,
-                                  OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers))
+                                  OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers, floquet_row_refresh=1))
             x = decision_vector_from_gait(problem, load_gait(GAITS / f"{kind}_2.0.json"))
             problem.evaluate(x)
             runs = []
@@ -78,11 +80,13 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     return rows
 
 
-def run_case(robot, case: str, init=None, jobs: int = 1, refresh: int = 1):
+def run_case(robot, case: str, init=None, jobs: int = 1, refresh: int | None = None):
     ground = load_ground("rigid" if case.startswith("rigid") else "peat")
+    options = OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs)
+    if refresh is not None:
+        options = replace(options, floquet_row_refresh=refresh)
     t0 = time.perf_counter()
-    problem, result = solve(robot, ground, SPEED, OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs,
-                                                                      floquet_row_refresh=refresh), init=init)
+    problem, result = solve(robot, ground, SPEED, options, init=init)
     wall = time.perf_counter() - t0
     return {"wall_time_s": wall, "success": bool(result.success), "cot": float(result.cot),
             "max_abs": float(problem.evaluate(result.x)["max_abs"]), "iterations": int(result.iterations)}
@@ -95,8 +99,9 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
     parser.add_argument("--jobs", type=int, default=1, help="processes sharing each Jacobian (default 1)")
     parser.add_argument("--jacobian", action="store_true", help="first the per-Jacobian table (1 vs --jobs)")
-    parser.add_argument("--floquet-row-refresh", type=int, default=1,
-                        help="OptimizationOptions.floquet_row_refresh (1: h_Lambda's rows exact in every Jacobian)")
+    parser.add_argument("--floquet-row-refresh", type=int, default=None,
+                        help="OptimizationOptions.floquet_row_refresh (default: the library's; 1: h_Lambda's rows "
+                             "exact in every Jacobian)")
     parser.add_argument("--lazy-margin", type=float, default=None,
                         help="FLOQUET_LAZY_MARGIN for this run (inf: the h_Lambda row in every Jacobian)")
     args = parser.parse_args(argv)

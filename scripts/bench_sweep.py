@@ -61,7 +61,9 @@ def _jacobian_work(_=None) -> float:
     from hzd_pin.robot import FiveLinkRobot
 
     gaits = Path(__file__).resolve().parent.parent / "gaits"
-    problem = GaitProblem(FiveLinkRobot(), load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
+    # exact rows in every repeat (the secant rows would make every other one cheaper)
+    problem = GaitProblem(FiveLinkRobot(), load_ground("peat"), 2.0,
+                          OptimizationOptions(max_floquet=1.0, floquet_row_refresh=1))
     x = decision_vector_from_gait(problem, load_gait(gaits / "compliant_2.0.json"))
     problem.evaluate(x)
     t0 = time.perf_counter()

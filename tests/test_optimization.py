@@ -49,11 +49,12 @@ def test_block_jacobian_equals_full_finite_differences(problem):
 
 def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
     """floquet_row_refresh = 2: inside the bound, every other Jacobian takes h_Lambda's rows from
-    Broyden's update of the last ones (the rows' change along the step matched exactly), its
-    other rows exactly those of the problem without the bound; the next Jacobian is exact again,
-    and outside the bound every one is."""
+    Broyden's update of the previous ones (the rows' change along the step matched exactly; close
+    to the exact rows), its other rows exactly those of the problem without the bound; the next
+    Jacobian is exact again.  No update outside the bound, across a step shorter than
+    SECANT_MIN_STEP, or after a far-inside (reused-row) Jacobian."""
     from hzd_pin.gait import load_gait
-    from hzd_pin.optimization import decision_vector_from_gait
+    from hzd_pin.optimization import SECANT_MIN_STEP, decision_vector_from_gait
 
     gait = load_gait(BUNDLED / "compliant_2.0.json")  # max |Lambda| 0.976: within FLOQUET_LAZY_MARGIN of 1
     K = STABILITY_ROWS
@@ -65,8 +66,8 @@ def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
     prob = problem(1.0, 2)
     x1 = decision_vector_from_gait(prob, gait)
     step = np.zeros_like(x1)
-    step[[3, 40, prob.layout.t_ssp]] = 1e-4 * prob.x_scale[[3, 40, prob.layout.t_ssp]]
-    x2, x3 = x1 + step, x1 + 2 * step
+    step[[3, 40, prob.layout.t_ssp]] = 1e-3 * prob.x_scale[[3, 40, prob.layout.t_ssp]]
+    x2, x3, x4 = x1 + step, x1 + 2 * step, x1 + 3 * step
     exact = problem(1.0, 1)
     J1 = prob.jacobians(x1)[2][-K:]
     assert np.array_equal(J1, exact.jacobians(x1)[2][-K:]) and prob.floquet_rows_updated == 0
@@ -74,20 +75,33 @@ def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
     assert prob.floquet_rows_updated == 1
     rows = lambda p, x: p.evaluate(x)["ineq"][-K:]  # noqa: E731
     np.testing.assert_allclose(Ji2[-K:] @ (x2 - x1), rows(prob, x2) - rows(prob, x1), rtol=1e-9, atol=1e-12)
-    assert not np.array_equal(Ji2[-K:], J1)
+    J2_exact = exact.jacobians(x2)[2][-K:]
+    # no farther from the exact rows at x2 than the previous ones (a rank-one correction along the
+    # step: measured 83.0297 vs 83.0309), and near them (0.9 % of their norm, 9142)
+    assert np.linalg.norm(Ji2[-K:] - J2_exact) <= np.linalg.norm(J1 - J2_exact)
+    assert np.linalg.norm(Ji2[-K:] - J2_exact) < 0.05 * np.linalg.norm(J2_exact)
     g_free, Je_free, Ji_free = problem(None, 2).jacobians(x2)
     assert np.array_equal(g2, g_free) and np.array_equal(Je2, Je_free) and np.array_equal(Ji2[:-K], Ji_free)
     assert np.array_equal(prob.jacobians(x3)[2][-K:], exact.jacobians(x3)[2][-K:])  # exact again
-    assert prob.floquet_rows_updated == 1
+    prob.jacobians(x4)  # and a secant again
+    assert prob.floquet_rows_updated == 2
+    tiny = problem(1.0, 2)  # a step shorter than SECANT_MIN_STEP: exact rows
+    tiny.jacobians(x1)
+    tiny.jacobians(x1 + 0.5 * SECANT_MIN_STEP * prob.x_scale * (np.arange(len(x1)) == 3))
+    assert tiny.floquet_rows_updated == 0
     outside = problem(0.95, 2)  # |Lambda| 0.976 > 0.95: the rows always computed
     for x in (x1, x2):
         outside.jacobians(x)
-    assert outside.floquet_rows_updated == 0
+    assert outside.floquet_rows_updated == 0 and outside._secant is None
+    far = problem(1.1, 2)  # 0.12 below the bound: the far-inside reuse, then no seed for an update
+    far.jacobians(x1)
+    assert far.floquet_rows_reused == 1 and far._secant is None
 
 
 def test_secant_update_is_broydens(robot):
     """On an affine map r = A y + b (scaled variables y = x / x_scale) the update matches the
-    step's change exactly and moves the rows toward A in the Frobenius norm (Broyden's property)."""
+    step's change exactly, changes the rows (in y) only along the step (rank one: nothing across
+    directions orthogonal to dy) and so moves them toward A in the Frobenius norm."""
     prob = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
     rng = np.random.default_rng(1)
     n, K, S = prob.layout.size, STABILITY_ROWS, prob.x_scale
@@ -98,6 +112,10 @@ def test_secant_update_is_broydens(robot):
     prob._secant = (x0, r(x0), J0)
     J1 = prob._secant_row(x1, r(x1))
     np.testing.assert_allclose(J1 @ (x1 - x0), r(x1) - r(x0), rtol=1e-12, atol=1e-12)
+    dy = (x1 - x0) / S
+    v = rng.normal(size=n)
+    v -= (v @ dy) / (dy @ dy) * dy  # orthogonal to the step in y
+    np.testing.assert_allclose(((J1 - J0) * S) @ v, 0.0, atol=1e-10)
     assert np.linalg.norm(J1 * S - A) < np.linalg.norm(J0 * S - A)
     assert prob._secant[0] is not x1 and np.array_equal(prob._secant[0], x1)
 
