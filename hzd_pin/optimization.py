@@ -257,8 +257,8 @@ class GaitProblem:
         # h_Lambda's last computed Jacobian row, and how many Jacobians reused it (FLOQUET_LAZY_MARGIN)
         self._floquet_row: np.ndarray | None = None
         self.floquet_rows_reused = 0
-        # (x, h_Lambda rows, their Jacobian) of the last Jacobian with the rows, and how many
-        # secant updates since the last exact rows (OptimizationOptions.floquet_row_refresh)
+        # (x, h_Lambda rows) of the last Jacobian whose rows (in _floquet_row) seed a secant update,
+        # and how many secant updates since the last exact rows (OptimizationOptions.floquet_row_refresh)
         self._secant = None
         self._secant_age = 0
         self.floquet_rows_updated = 0
@@ -737,24 +737,24 @@ class GaitProblem:
             self._floquet_row = Ji[-STABILITY_ROWS:].copy()
             # exact rows inside the bound seed the next Jacobian's update; outside it, none
             seed = inside and np.all(np.isfinite(self._floquet_row))
-            self._secant = (x.copy(), rows_here, self._floquet_row.copy()) if seed else None
+            self._secant = (x.copy(), rows_here) if seed else None
             self._secant_age = 0
         return g, Je, Ji
 
     def _secant_row(self, x, rows) -> np.ndarray:
-        """Broyden's update of the last h_Lambda rows (in the scaled variables ``x / x_scale``)
-        to the exact values ``rows`` at ``x``: the rows' change along the step is matched, the
-        rest of the last rows kept."""
-        x0, rows0, J0 = self._secant
+        """Broyden's update of the last h_Lambda rows (``_floquet_row``, in the scaled variables
+        ``x / x_scale``) to the exact values ``rows`` at ``x``: the rows' change along the step is
+        matched, the rest of the last rows kept."""
+        x0, rows0 = self._secant
+        J0 = self._floquet_row
         S = self.x_scale
         dy = (x - x0) / S
         Jy = J0 * S
         if dy @ dy > 0.0:
             Jy = Jy + np.outer(rows - rows0 - Jy @ dy, dy) / (dy @ dy)
-        J = Jy / S
-        self._secant = (x.copy(), rows, J)
-        self._floquet_row = J.copy()
-        return J
+        self._secant = (x.copy(), rows)
+        self._floquet_row = Jy / S
+        return self._floquet_row.copy()
 
     def _columns(self, x, base, indices, variational: bool | None = None) -> dict:
         """``{i: (dCoT/dx_i, deq/dx_i, dineq/dx_i)}`` by forward differences; a variable of one

@@ -14,6 +14,9 @@ Cases, each at 2.0 m/s with max |Lambda| <= 1.0, exactly the pipeline of ``hzd-p
 ``--lazy-margin M`` sets ``hzd_pin.optimization.FLOQUET_LAZY_MARGIN`` (default 0.05; ``inf``: the
 h_Lambda row is computed in every Jacobian, as before session 8) for paired comparisons.
 
+``--floquet-row-refresh K`` sets ``OptimizationOptions.floquet_row_refresh`` (default: the library's, 1 =
+exact h_Lambda rows; K > 1: Broyden secant rows in between, compliant ground inside the bound).
+
 ``--jobs N`` runs every optimization with N processes sharing each Jacobian (``hzd-pin optimize
 --jobs``; default 1).  ``--jacobian`` first prints the per-Jacobian table: one finite-difference
 Jacobian at the bundled 2.0 m/s gait of each ground (with the Floquet row), 1 process vs N,

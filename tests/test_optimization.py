@@ -109,7 +109,7 @@ def test_secant_update_is_broydens(robot):
     r = lambda x: A @ (x / S) + b  # noqa: E731
     x0, x1 = rng.normal(size=n), rng.normal(size=n)
     J0 = rng.normal(size=(K, n)) / S  # a wrong Jacobian in x (dr/dx = A / S)
-    prob._secant = (x0, r(x0), J0)
+    prob._secant, prob._floquet_row = (x0, r(x0)), J0
     J1 = prob._secant_row(x1, r(x1))
     np.testing.assert_allclose(J1 @ (x1 - x0), r(x1) - r(x0), rtol=1e-12, atol=1e-12)
     dy = (x1 - x0) / S
