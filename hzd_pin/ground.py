@@ -305,6 +305,14 @@ class SilvaNormal(_Law):
         dp = dz**p
         return self.K * dz + c * dp * dz_dot, self.K + p * c * dp / dz * dz_dot, c * dp
 
+    def arrays(self, dz, dz_dot):
+        """:meth:`scalar` at arrays (N,), ``(Fz, dFz/d dz, dFz/d dz_dot)``: the batched fields' path."""
+        contact = dz > 0.0
+        d = np.where(contact, dz, 1.0)
+        c, p = self.damping_coefficient, SILVA_DAMPING_EXPONENT
+        dp = np.where(contact, d**p, 0.0)
+        return np.where(contact, self.K * d, 0.0) + c * dp * dz_dot, np.where(contact, self.K, 0.0) + p * c * dp / d * dz_dot, c * dp
+
 
 @dataclass(frozen=True)
 class ExponentialNormal(_Law):
@@ -369,6 +377,13 @@ class ExponentialNormal(_Law):
         f = self.K * math.exp(min(self.eta * dz_dot, EXP_ARGUMENT_LIMIT)) * dz**self.nu
         return f, self.nu * f / dz, self.eta * f
 
+    def arrays(self, dz, dz_dot):
+        """:meth:`scalar` at arrays (N,), ``(Fz, dFz/d dz, dFz/d dz_dot)``: the batched fields' path."""
+        contact = dz > 0.0
+        d = np.where(contact, dz, 1.0)
+        f = np.where(contact, self.K * np.exp(np.minimum(self.eta * dz_dot, EXP_ARGUMENT_LIMIT)) * d**self.nu, 0.0)
+        return f, self.nu * f / d, self.eta * f
+
 
 @dataclass(frozen=True)
 class HertzNormal(_Law):
@@ -413,6 +428,13 @@ class HertzNormal(_Law):
             return 0.0, 0.0, 0.0
         f = self.K * dz**self.nu
         return f, self.nu * f / dz, 0.0
+
+    def arrays(self, dz, dz_dot):
+        """:meth:`scalar` at arrays (N,), ``(Fz, dFz/d dz, dFz/d dz_dot)``: the batched fields' path."""
+        contact = dz > 0.0
+        d = np.where(contact, dz, 1.0)
+        f = np.where(contact, self.K * d**self.nu, 0.0)
+        return f, self.nu * f / d, np.zeros_like(f)
 
 
 # ----------------------------------------------------------------------------------------
@@ -478,6 +500,12 @@ class SilvaTangential(_Law):
             return 0.0, 0.0, 0.0, 0.0
         c = self.damping_coefficient
         return -(self.K * dx + c * dz * dx_dot), -self.K, -c * dx_dot, -c * dz
+
+    def arrays(self, dx, dz, dx_dot):
+        """:meth:`scalar` at arrays (N,), ``(Fx, dFx/d dx, dFx/d dz, dFx/d dx_dot)``: the batched fields' path."""
+        on = (dz > 0.0).astype(float)
+        c = self.damping_coefficient
+        return -(self.K * dx + c * dz * dx_dot) * on, -self.K * on, -c * dx_dot * on, -c * dz * on
 
     def in_contact(self, dx: float, dz: float, dx_dot: float):
         """The contact branch continued to every ``dz`` (no switch at ``dz = 0``): ``(Fx, dFx/d
@@ -612,6 +640,14 @@ class CompliantGround:
         dFz/d dz_dot)`` (the other entries of dF vanish): the variational equations' inner loop."""
         fx, fx_dx, fx_dz, fx_dxd = self.tangential.scalar(dx, dz, dx_dot)
         fz, fz_dz, fz_dzd = self.normal.scalar(dz, dz_dot)
+        return fx, fz, fx_dx, fx_dz, fx_dxd, fz_dz, fz_dzd
+
+    def contact_partials_at(self, dx, dz, dx_dot, dz_dot) -> tuple:
+        """:meth:`contact_partials` at arrays of deformations (N,), each entry an (N,) array: the
+        laws' array paths (the batched stance field of many finite-difference columns,
+        :class:`hzd_pin.zero_dynamics.CompliantStanceBatch`)."""
+        fx, fx_dx, fx_dz, fx_dxd = self.tangential.arrays(dx, dz, dx_dot)
+        fz, fz_dz, fz_dzd = self.normal.arrays(dz, dz_dot)
         return fx, fz, fx_dx, fx_dz, fx_dxd, fz_dz, fz_dzd
 
     def surface_force(self, dx: float, dx_dot: float) -> np.ndarray:

@@ -55,7 +55,7 @@ from .gait_builder import phase_work
 from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
-from .step import HybridRunner, StepOptions
+from .step import HybridRunner, StepOptions, integrate_stance_batch
 from .transitions import inelastic_impact
 
 __all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "solve", "restore_feasibility",
@@ -213,6 +213,9 @@ class OptimizationOptions:
     # against 315 s / 0.1855 with a stage 2 that wandered outside the bound (|Lambda| up to 1.13).
     # Not faster where it counts, a changed path: not the default
     floquet_row_refresh: int = 1
+    # compliant ground: the SSP block's Bezier and initial-state columns of a Jacobian integrated
+    # together, one LSODA call on all of them (GaitProblem._batched_columns); False: one per column
+    batch_columns: bool = True
     # processes that share the finite-difference columns of one Jacobian (this one + forked copies;
     # POSIX only, else 1).  1 in studies, whose workers are already one optimization per core
     jacobian_workers: int = 1
@@ -353,6 +356,16 @@ class GaitProblem:
                     return Segment(False, sol.message)
                 dense, z_end = sol.sol, sol.y[:n, -1]
                 phi = sol.y[n:, -1].reshape(n, n) if variational else None
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            return Segment(False, str(exc))
+        return self._segment_from(run, which, dense, z_end, phi, duration)
+
+    def _segment_from(self, run: HybridRunner, which: str, dense, z_end, phi, duration: float) -> Segment:
+        """The :class:`Segment` of one phase from its integrated solution: ``dense(t)`` (the state, then
+        Phi's entries, at times t), the end state and Phi; the path rows and the work quadrature."""
+        phase = run.ssp if which == "ssp" else run.flight
+        n = phase.dim
+        try:
             times = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
             values = self._path_constraints(run, which, dense(times)[:n])
             samples = self._cell_minima(which, values)
@@ -412,8 +425,9 @@ class GaitProblem:
                                 (swing_foot[1] - FOOT_CLEARANCE) / 0.01])
 
     # ------------------------------------------------------------ evaluation
-    def evaluate(self, x, segments=None) -> dict:
-        """Objective, equalities, inequalities (all scaled) at x; cached by x."""
+    def evaluate(self, x, segments=None, run: HybridRunner | None = None) -> dict:
+        """Objective, equalities, inequalities (all scaled) at x; cached by x.  ``segments(run)``:
+        the two segments instead of integrating them; ``run``: the point's runner if made already."""
         x = np.asarray(x, dtype=float)
         key = x.tobytes()
         if segments is None and key in self._cache:
@@ -421,7 +435,7 @@ class GaitProblem:
         self.evaluations += 1
         L = self.layout
         try:
-            run = self.runner(x)
+            run = self.runner(x) if run is None else run
         except ValueError as exc:
             return self._failed(str(exc))
         if segments is None:
@@ -671,8 +685,10 @@ class GaitProblem:
         :meth:`evaluate` at ``x`` if the caller has it; the one-entry cache may hold another point).
 
         With ``options.jacobian_workers`` > 1 the columns are shared between this process and
-        forked copies of it (:func:`_columns_in_fork`); every column is computed exactly as in
-        the serial loop, so the result is the same to the last bit."""
+        forked copies of it (:func:`_columns_in_fork`); every column integrated alone is computed
+        exactly as in the serial loop (the same to the last bit), the batched SSP columns
+        (``options.batch_columns``) by a batch of each process's share: they differ from the serial
+        ones by integration noise."""
         x = np.asarray(x, dtype=float)
         base = self.evaluate(x) if base is None else base
         n = self.layout.size
@@ -763,12 +779,12 @@ class GaitProblem:
         L = self.layout
         ssp_vars, flight_vars, _ = self.blocks()
         seg_s0, seg_f0 = base["segments"] if base["segments"] else (None, None)
-        out_columns = {}
+        out_columns = self._batched_columns(x, base, indices, variational)
         for i in indices:
             i = int(i)
-            h = FD_RELATIVE_STEP * max(abs(x[i]), self.x_scale[i])
-            xp = x.copy()
-            xp[i] += h
+            if i in out_columns:
+                continue
+            xp, h = self._perturbed(x, i)
             if base["ok"] and i in ssp_vars:
                 out = self.evaluate(xp, segments=lambda run, xp=xp: (
                     self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational), seg_f0))
@@ -781,6 +797,62 @@ class GaitProblem:
                     self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
             out_columns[i] = ((out["cot"] - base["cot"]) / h, (out["eq"] - base["eq"]) / h,
                               (out["ineq"] - base["ineq"]) / h)
+        return out_columns
+
+    def _perturbed(self, x, i: int):
+        """``(x + h e_i, h)``: the forward-difference point of variable i (FD_RELATIVE_STEP)."""
+        h = FD_RELATIVE_STEP * max(abs(x[i]), self.x_scale[i])
+        xp = x.copy()
+        xp[i] += h
+        return xp, h
+
+    def _batched_columns(self, x, base, indices, variational: bool) -> dict:
+        """The columns of :meth:`_columns` for the SSP block's Bezier and initial-state variables
+        from one batched integration of their SSP segments with the base point's
+        (:func:`hzd_pin.step.integrate_stance_batch`; compliant ground, LSODA, with
+        ``options.batch_columns``), differenced against the batch's own base column.  Columns the
+        batch leaves out (or a failed base) are not returned: :meth:`_columns` integrates them alone."""
+        L = self.layout
+        if not (self.options.batch_columns and self.kind == "compliant" and base["ok"]):
+            return {}
+        ssp_vars = set(self.blocks()[0].tolist()) - {L.t_ssp}
+        initial = set(np.arange(L.size)[L.z_ssp].tolist())
+        # the initial-state columns first: they share the base point's posture table (PostureCache)
+        chosen = sorted((int(i) for i in indices if int(i) in ssp_vars), key=lambda i: (i not in initial, i))
+        if len(chosen) < 2:
+            return {}
+        points, steps = [x], [0.0]
+        for i in chosen:
+            xp, h = self._perturbed(x, i)
+            points.append(xp)
+            steps.append(h)
+        try:
+            runners = [self.runner(p) for p in points]
+        except ValueError:
+            return {}
+        if runners[0].ssp_method != "LSODA":
+            return {}
+        seg_f0 = base["segments"][1]
+        t_s = x[L.t_ssp]
+        results = integrate_stance_batch(runners, [p[L.z_ssp] for p in points], t_s, variational)
+        if results[0] is None:
+            return {}
+
+        def evaluate(k):
+            dense, z_end, phi = results[k]
+            seg = self._segment_from(runners[k], "ssp", dense, z_end, phi, t_s)
+            return self.evaluate(points[k], segments=lambda run: (seg, seg_f0), run=runners[k])
+
+        base_b = evaluate(0)
+        if not base_b["ok"]:
+            return {}
+        out_columns = {}
+        for k, i in enumerate(chosen, start=1):
+            if results[k] is None:
+                continue
+            out, h = evaluate(k), steps[k]
+            out_columns[i] = ((out["cot"] - base_b["cot"]) / h, (out["eq"] - base_b["eq"]) / h,
+                              (out["ineq"] - base_b["ineq"]) / h)
         return out_columns
 
 

@@ -32,7 +32,7 @@ from .transitions import compliant_landing, compliant_takeoff, rigid_landing, ri
 from .virtual_constraints import VirtualConstraint
 from .zero_dynamics import CompliantStance, Flight, RigidStance
 
-__all__ = ["StepOptions", "StepResult", "HybridRunner", "hybrid_step", "sample_step", "STATUS", "METHODS", "GROUND_PHASES"]
+__all__ = ["StepOptions", "StepResult", "HybridRunner", "hybrid_step", "sample_step", "integrate_stance_batch", "STATUS", "METHODS", "GROUND_PHASES"]
 
 METHODS = ("Radau", "BDF", "LSODA", "DOP853", "RK45")  # scipy solve_ivp methods we allow
 STATUS = {
@@ -273,7 +273,8 @@ class HybridRunner:
             names.append("excessive_penetration")
         return events, names
 
-    def integrate_phase(self, phase, z0, t_max: float, method: str, variational: bool, events=None):
+    def integrate_phase(self, phase, z0, t_max: float, method: str, variational: bool, events=None,
+                        first_step: float | None = None):
         """solve_ivp of one phase's zero dynamics (optionally with Phi), dense output."""
         opts = self.options
         n = phase.dim
@@ -300,6 +301,8 @@ class HybridRunner:
             rhs, jac, y0 = phase, phase.jacobian, np.asarray(z0, float)
             atol = opts.atol
         kwargs = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
+        if first_step is not None:
+            kwargs["first_step"] = first_step
         return solve_ivp(rhs, (0.0, t_max), y0, method=method, rtol=opts.rtol, atol=atol,
                          dense_output=True, events=events, **kwargs)
 
@@ -413,6 +416,161 @@ class HybridRunner:
     def _fail(res, status, message=None):
         res.success, res.status, res.message = False, status, message or STATUS[status]
         return None
+
+
+# a column's own integration after the batch's first take-off, up to its own crossing of the surface
+# and on from there: RK45 for a tail shorter than SHORT_TAIL (s; the first step the whole tail),
+# measured on the bundled peat gait's Jacobian (tails ~35 us): 0.56 s for all tails against LSODA's
+# 0.63 s, DOP853's 1.07 s and RK23's 1.80 s; a longer one (an infeasible point that takes off early and
+# may land again) with the runner's SSP integrator, as the column alone would be
+TAIL_METHOD, SHORT_TAIL = "RK45", 1e-3
+
+
+class _BatchOutput:
+    """The batch's dense output at arrays of times, as (C, width, N), the last few kept: every
+    column asks for the same sample and quadrature times."""
+
+    def __init__(self, sol, batch, keep: int = 4):
+        self._sol, self._batch, self._keep, self._cache = sol, batch, keep, {}
+
+    def __call__(self, t) -> np.ndarray:
+        if t.size == 1:  # the guard's Newton iterations (optimization._contact_piece): one column's own times
+            return self._batch.columns(self._sol(t))
+        key = t.tobytes()
+        out = self._cache.get(key)
+        if out is None:
+            out = self._batch.columns(self._sol(t))
+            if len(self._cache) >= self._keep:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[key] = out
+        return out
+
+
+class _BatchColumn:
+    """One column of a batched SSP integration as a dense output like solve_ivp's: the batch up to
+    ``t_split``, after it the column's own pieces ``(t_start, dense, Phi(t_start))`` (each piece's
+    Phi composed with the one it starts from)."""
+
+    def __init__(self, shared: _BatchOutput, c: int, width: int, t_split: float, pieces=()):
+        self._shared, self._c, self._width, self._t_split, self._pieces = shared, c, width, t_split, list(pieces)
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        tt = np.atleast_1d(t)
+        out = np.empty((self._width, tt.size))
+        head = tt <= self._t_split
+        if head.any():
+            out[:, head] = self._shared(tt[head])[self._c]
+        for k, (t0, dense, phi0) in enumerate(self._pieces):
+            t1 = self._pieces[k + 1][0] if k + 1 < len(self._pieces) else np.inf
+            mask = (tt > t0) & (tt <= t1) & ~head
+            if not mask.any():
+                continue
+            y = np.array(dense(tt[mask] - t0)).reshape(self._width, -1)
+            if self._width > 6:
+                y[6:] = np.einsum("ijk,jl->ilk", y[6:].reshape(6, 6, -1), phi0).reshape(36, -1)
+            out[:, mask] = y
+        return out[:, 0] if t.ndim == 0 else out
+
+
+def _tail(run, z, phi, t_start: float, duration: float, variational: bool):
+    """One column of :func:`integrate_stance_batch` carried on alone from ``t_start`` to ``duration``:
+    DOP853 up to the foot's crossing of the surface (where the ground laws switch, a terminal event),
+    then on the other branch (a tail longer than SHORT_TAIL in one piece with the runner's SSP method);
+    ``(pieces, z_end, Phi_end)`` or None where an integration fails."""
+    ssp = run.ssp
+
+    def surface(t, y):
+        return ssp.contact(y[:6]).deformation[1]
+
+    surface.terminal, surface.direction = True, 0.0
+    if duration - t_start > SHORT_TAIL:
+        sol = run.integrate_phase(ssp, z, duration - t_start, run.ssp_method, variational)
+        if sol.status != 0:
+            return None
+        return [(t_start, sol.sol, phi)], sol.y[:6, -1].copy(), (sol.y[6:, -1].reshape(6, 6) @ phi if variational else None)
+    pieces, t = [], t_start
+    for _ in range(2):
+        left = duration - t
+        sol = run.integrate_phase(ssp, z, left, TAIL_METHOD, variational, events=[surface] if not pieces else None,
+                                  first_step=left)
+        if sol.status == -1:
+            return None
+        pieces.append((t, sol.sol, phi))
+        z = sol.y[:6, -1].copy()
+        if variational:
+            phi = sol.y[6:, -1].reshape(6, 6) @ phi
+        t += float(sol.t[-1])
+        if sol.status == 0 or t >= duration:
+            break
+    return pieces, z, phi
+
+
+def integrate_stance_batch(runners, Z0, duration: float, variational: bool) -> list:
+    """The compliant SSPs of ``runners`` (one finite-difference column each, same ground and
+    options) from their states ``Z0`` (C, 6) for the same ``duration``, as one LSODA integration
+    of :class:`~hzd_pin.zero_dynamics.CompliantStanceBatch` with its banded Jacobian.
+
+    The ground laws switch where a foot crosses the surface, each column at its own instant, and
+    the normal law's ``dz**nu`` is not smooth there: near take-off, where the steps are long, one
+    integrator stepping through every column's switch would cut its steps at each.  The batch
+    therefore stops at the first take-off among its columns (a terminal event on the smallest
+    penetration), and from there each column is carried on to ``duration`` by its own integration
+    up to its own crossing and beyond (:func:`_tail`).  The touchdown switches stay in the batch:
+    the first steps are short anyway (measured on the bundled peat gait raised by 1e-8..1e-4 m, the
+    columns' errors against rtol 1e-13 stayed at or below the columns integrated one by one).  A
+    column that starts above the surface and not moving in is left out.  The columns share the
+    batch's steps, so their differences to the base column (the first) carry correlated, not
+    independent, integration errors.
+
+    Returns per column ``(dense, z_end, Phi)`` as in a solve_ivp solution (dense(t): the state, then
+    Phi's rows), or None for a column left out or failed (the caller integrates it alone)."""
+    from .zero_dynamics import CompliantStanceBatch
+
+    Z0 = np.asarray(Z0, dtype=float)
+    out = [None] * len(runners)
+    deformation = [run.ssp.contact(z).deformation for run, z in zip(runners, Z0)]
+    members = [c for c, d in enumerate(deformation) if d[1] > 0.0 or d[3] > 0.0]  # in the ground, or moving in
+    if len(members) < 2:
+        return out
+    opts = runners[0].options
+    batch = CompliantStanceBatch([runners[c].ssp for c in members], variational)
+    width = batch.width
+    atol = np.tile(np.concatenate([np.full(6, opts.atol), np.full(width - 6, opts.rtol)]), batch.size)
+
+    def first_takeoff(t, y):
+        return float(batch.penetration(y).min())
+
+    first_takeoff.terminal, first_takeoff.direction = True, -1.0
+    try:
+        sol = solve_ivp(batch, (0.0, duration), batch.initial_state(Z0[members]), method="LSODA", rtol=opts.rtol,
+                        atol=atol, dense_output=True, events=first_takeoff, jac=batch.banded_jacobian,
+                        lband=width - 1, uband=width - 1)
+    except ERRORS_AS_FAILURES:
+        return out
+    if sol.status == -1:
+        return out
+    # at the first take-off the tails start from the last step before it: the step that crossed it
+    # stepped over that column's switch, and the state the event interpolates inside it is off by
+    # ~1e-6 (measured, peat gait, BDF steps); the step points before it are integrated states
+    last = -2 if sol.status == 1 and sol.t.size > 2 else -1
+    t_split = float(sol.t[last])
+    shared = _BatchOutput(sol.sol, batch)
+    Y = batch.columns(sol.y[:, last])
+    for k, c in enumerate(members):
+        y = Y[k]
+        phi = y[6:].reshape(6, 6) if variational else None
+        if t_split >= duration:
+            out[c] = (_BatchColumn(shared, k, width, t_split), y[:6].copy(), phi)
+            continue
+        try:
+            tail = _tail(runners[c], y[:6].copy(), phi, t_split, duration, variational)
+        except ERRORS_AS_FAILURES:
+            continue
+        if tail is not None:
+            pieces, z_end, phi_end = tail
+            out[c] = (_BatchColumn(shared, k, width, t_split, pieces), z_end, phi_end)
+    return out
 
 
 def first_stepped_over(sol, funs, times, detected: bool, xtol: float, values=None):

@@ -35,7 +35,7 @@ from .posture import FOOT_TERMS, JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERM
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
-__all__ = ["CompliantStance", "Flight", "FlightArc", "ContactState", "FullState", "TAKEOFF_GUARDS"]
+__all__ = ["CompliantStance", "CompliantStanceBatch", "Flight", "FlightArc", "ContactState", "FullState", "TAKEOFF_GUARDS"]
 
 
 class ContactState(NamedTuple):
@@ -379,6 +379,138 @@ class CompliantStance(_Phase):
         force = np.array(self.ground.force(*deformation), dtype=float)
         m = self.mass
         return Z[0], Z[1], Z[2], Z[3] / m, Z[4] / m, theta_dot, force[0] / m, force
+
+
+class CompliantStanceBatch:
+    """Many :class:`CompliantStance` fields integrated as one system: the SSP segments of one
+    Jacobian's finite-difference columns (their own Bezier coefficients, normalisations and
+    initial states, one ground), so that one integrator call and one array evaluation of eq. (13)
+    per step serve all of them (:meth:`hzd_pin.optimization.GaitProblem.jacobians`).
+
+    The state is column-major, ``y = [y_0, y_1, ...]`` with ``y_c = z_c`` (6) or, with the
+    variational equations, ``[z_c, Phi_c]`` (6 + 36, Phi row-major): the system's Jacobian is block
+    diagonal, banded with half-bandwidth ``width - 1`` (:meth:`banded_jacobian`, LSODA's
+    ``lband``/``uband``).  Every column needs its posture table (the phases' ``posture``); a phase
+    outside the tables' common domain takes that column's exact map, as in :meth:`PostureTable.terms`."""
+
+    def __init__(self, phases, variational: bool):
+        self.phases = list(phases)
+        first = self.phases[0]
+        self.mass, self.ground, self.size = first.mass, first.ground, len(self.phases)
+        self.variational = bool(variational)
+        self.width = 42 if variational else 6
+        tables = [p.posture for p in self.phases]
+        if not all(isinstance(t, PostureTable) and t.domain == tables[0].domain for t in tables):
+            raise ValueError("CompliantStanceBatch needs the phases' posture tables on one domain")
+        nk = max(t._k.size for t in tables)
+        self._coeffs = np.zeros((self.size, len(JACOBIAN_TERMS), nk))  # shorter tables padded with zeros
+        for c, table in enumerate(tables):
+            self._coeffs[c, :, :table._k.size] = table._coeffs[JACOBIAN_TERMS]
+        self._k = np.arange(nk, dtype=float)
+        self._center, self._half = tables[0]._center, tables[0]._half
+        self._xi0 = np.array([p.constraint.xi_start for p in self.phases])
+        self._span = np.array([p.constraint.span for p in self.phases])
+        w, n = self.width, self.size * self.width
+        # banded storage of the block-diagonal Jacobian: packed[w - 1 + i - j, j] = jac[i, j]
+        i, j = np.meshgrid(np.arange(w), np.arange(w), indexing="ij")
+        offsets = (np.arange(self.size) * w)[:, None, None]
+        self._band_rows, self._band_cols = (w - 1 + i - j + 0 * offsets).ravel(), (j + offsets).ravel()
+        self._band_shape = (2 * w - 1, n)
+
+    def initial_state(self, Z0) -> np.ndarray:
+        """``y(0)`` from the columns' initial states ``Z0`` (C, 6) (Phi(0) = I)."""
+        Z0 = np.asarray(Z0, dtype=float)
+        if not self.variational:
+            return Z0.ravel().copy()
+        return np.hstack([Z0, np.tile(np.eye(6).ravel(), (self.size, 1))]).ravel()
+
+    def columns(self, y) -> np.ndarray:
+        """``y`` (C * width,) or (C * width, N) as (C, width) or (C, width, N)."""
+        return np.asarray(y).reshape((self.size, self.width) + np.shape(y)[1:])
+
+    def _terms(self, x) -> np.ndarray:
+        """JACOBIAN_TERMS of every column at its CoM position ``x`` (C,), (10, C)."""
+        phase = (x - self._xi0) / self._span
+        u = (phase - self._center) / self._half
+        T = np.cos(np.arccos(np.clip(u, -1.0, 1.0))[:, None] * self._k)  # (C, nk)
+        out = np.matmul(self._coeffs, T[:, :, None])[:, :, 0].T
+        for c in np.flatnonzero(np.abs(u) > 1.0):
+            out[:, c] = self.phases[c].exact_posture.terms(phase[c], JACOBIAN_TERMS)
+        return out
+
+    def linearization_at(self, Z, with_jacobian: bool = True):
+        """Eq. (13)'s right-hand side ``f`` (6, C) of every column at its state ``Z`` (6, C), and
+        ``df/dz`` (C, 6, 6): :meth:`CompliantStance.linearization` in array arithmetic."""
+        x, zc, theta, px, pz, sigma = Z
+        m, span = self.mass, self._span
+        rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = self._terms(x)
+        s_dot = px / (m * span)
+        th = (sigma - beta * s_dot) / inertia
+        c, sn = np.cos(theta), np.sin(theta)
+        e0, e1 = rz * th + drx * s_dot, -rx * th + drz * s_dot  # Omega rho thetadot + rho' sdot (body frame)
+        if not with_jacobian:
+            (d0, dd0), (d1, dd1) = c * np.array([[rx, e0], [rz, e1]]) + sn * np.array([[rz, e1], [-rx, -e0]])
+        else:
+            th_x = (-dbeta * s_dot - th * dinertia) / (inertia * span)
+            th_px = -beta / (inertia * m * span)
+            th_sig = 1.0 / inertia
+            # body-frame vectors rotated by R(theta) in one product: rho, e, d rho/dx, Omega rho, de/dx,
+            # Omega e, de/dp_x, de/dsigma (the rotated ones: d, d_dot and their derivatives)
+            b0 = np.array([rx, e0, drx / span, rz, rz * th_x + (drz * th + ddrx * s_dot) / span, e1,
+                           rz * th_px + drx / (m * span), rz * th_sig])
+            b1 = np.array([rz, e1, drz / span, -rx, -rx * th_x + (-drx * th + ddrz * s_dot) / span, -e0,
+                           -rx * th_px + drz / (m * span), -rx * th_sig])
+            w0, w1 = c * b0 + sn * b1, c * b1 - sn * b0
+            d0, dd0, d0_x, d0_t, v0_x, v0_t, v0_p, v0_s = w0
+            d1, dd1, d1_x, d1_t, v1_x, v1_t, v1_p, v1_s = w1
+        fx, fz, a0, a1, a2, b1, b3 = self.ground.contact_partials_at(x + d0, -(zc + d1), px / m + dd0, -(pz / m + dd1))
+        f = np.array([px / m, pz / m, th, fx, fz - m * GRAVITY, d1 * fx - d0 * fz])
+        if not with_jacobian:
+            return f, None
+        J = np.zeros((6, 6, self.size))
+        J[0, 3] = J[1, 4] = 1.0 / m
+        J[2, 0], J[2, 3], J[2, 5] = th_x, th_px, th_sig
+        J[3, 0], J[3, 1] = a0 * (1.0 + d0_x) - a1 * d1_x + a2 * v0_x, -a1
+        J[3, 2], J[3, 3], J[3, 5] = a0 * d0_t - a1 * d1_t + a2 * v0_t, a2 * (1.0 / m + v0_p), a2 * v0_s
+        J[4, 0], J[4, 1], J[4, 2] = -b1 * d1_x - b3 * v1_x, -b1, -b1 * d1_t - b3 * v1_t
+        J[4, 3], J[4, 4], J[4, 5] = -b3 * v1_p, -b3 / m, -b3 * v1_s
+        J[5] = d1 * J[3] - d0 * J[4]  # sigma_dot = d1 F_x - d0 F_z
+        J[5, 0] += d1_x * fx - d0_x * fz
+        J[5, 2] += d1_t * fx - d0_t * fz
+        return f, J.transpose(2, 0, 1)
+
+    def __call__(self, t, y) -> np.ndarray:
+        """The batch's right-hand side (with ``Phi' = (df/dz) Phi`` per column when variational)."""
+        Y = y.reshape(self.size, self.width)
+        f, J = self.linearization_at(Y[:, :6].T, self.variational)
+        if not self.variational:
+            return f.T.ravel()
+        dPhi = np.matmul(J, Y[:, 6:].reshape(self.size, 6, 6))
+        return np.hstack([f.T, dPhi.reshape(self.size, 36)]).ravel()
+
+    def banded_jacobian(self, t, y) -> np.ndarray:
+        """d(rhs)/dy in LSODA's banded storage (``lband = uband = width - 1``): per column df/dz,
+        and with Phi the block ``kron(df/dz, I)`` (d/dz of ``(df/dz) Phi`` neglected, as in
+        :meth:`hzd_pin.step.HybridRunner.integrate_phase`)."""
+        Y = y.reshape(self.size, self.width)
+        _, J = self.linearization_at(Y[:, :6].T)
+        if self.variational:
+            blocks = np.zeros((self.size, 42, 42))
+            blocks[:, :6, :6] = J
+            blocks[:, 6:, 6:] = np.einsum("cij,kl->cikjl", J, np.eye(6)).reshape(self.size, 36, 36)
+        else:
+            blocks = J
+        packed = np.zeros(self._band_shape)
+        packed[self._band_rows, self._band_cols] = blocks.ravel()
+        return packed
+
+    def penetration(self, y) -> np.ndarray:
+        """Every column's stance-foot penetration dz (C,) at the batch state ``y`` (the contact
+        branch of the ground laws is ``dz > 0``)."""
+        Z = y.reshape(self.size, self.width)[:, :6].T
+        x, zc, theta = Z[0], Z[1], Z[2]
+        rx, rz = self._terms(x)[:2]
+        return -(zc - np.sin(theta) * rx + np.cos(theta) * rz)
 
 
 # the flight arc's pitch integrands are interpolated on Chebyshev points of the arc's phase interval:

@@ -17,6 +17,10 @@ h_Lambda row is computed in every Jacobian, as before session 8) for paired comp
 ``--floquet-row-refresh K`` sets ``OptimizationOptions.floquet_row_refresh`` (default: the library's, 1 =
 exact h_Lambda rows; K > 1: Broyden secant rows in between, compliant ground inside the bound).
 
+``--no-batch-columns`` integrates the compliant SSP's finite-difference columns one by one
+(``OptimizationOptions.batch_columns = False``, the computation before session 13; the 2.1 m/s
+neighbour is made with the library's default either way, so both runs warm-start from the same gait).
+
 ``--jobs N`` runs every optimization with N processes sharing each Jacobian (``hzd-pin optimize
 --jobs``; default 1).  ``--jacobian`` first prints the per-Jacobian table: one finite-difference
 Jacobian at the bundled 2.0 m/s gait of each ground (with the Floquet row), 1 process vs N,
@@ -64,13 +68,15 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     from hzd_pin.optimization import GaitProblem, decision_vector_from_gait
 
     rows = []
-    for kind, ground in (("rigid", "rigid"), ("compliant", "peat")):
+    for kind, ground, batch in (("rigid", "rigid", True), ("compliant", "peat", True),
+                                ("compliant, SSP columns one by one", "peat", False)):
         times = {}
         for workers in (1, jobs):
             # exact rows in every repeat (the secant rows would make every other repeat cheaper)
             problem = GaitProblem(robot, load_ground(ground), SPEED,
-                                  OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers, floquet_row_refresh=1))
-            x = decision_vector_from_gait(problem, load_gait(GAITS / f"{kind}_2.0.json"))
+                                  OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers, floquet_row_refresh=1,
+                                                      batch_columns=batch))
+            x = decision_vector_from_gait(problem, load_gait(GAITS / f"{ground.replace('peat', 'compliant')}_2.0.json"))
             problem.evaluate(x)
             runs = []
             for _ in range(repeats):
@@ -83,9 +89,9 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     return rows
 
 
-def run_case(robot, case: str, init=None, jobs: int = 1, refresh: int | None = None):
+def run_case(robot, case: str, init=None, jobs: int = 1, refresh: int | None = None, overrides=None):
     ground = load_ground("rigid" if case.startswith("rigid") else "peat")
-    options = OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs)
+    options = replace(OptimizationOptions(max_floquet=BOUND, jacobian_workers=jobs), **(overrides or {}))
     if refresh is not None:
         options = replace(options, floquet_row_refresh=refresh)
     t0 = time.perf_counter()
@@ -105,6 +111,9 @@ def main(argv=None) -> int:
     parser.add_argument("--floquet-row-refresh", type=int, default=None,
                         help="OptimizationOptions.floquet_row_refresh (default: the library's; 1: h_Lambda's rows "
                              "exact in every Jacobian)")
+    parser.add_argument("--no-batch-columns", action="store_true",
+                        help="OptimizationOptions.batch_columns = False: the compliant SSP's finite-difference "
+                             "columns integrated one by one (before session 13)")
     parser.add_argument("--lazy-margin", type=float, default=None,
                         help="FLOQUET_LAZY_MARGIN for this run (inf: the h_Lambda row in every Jacobian)")
     args = parser.parse_args(argv)
@@ -130,7 +139,7 @@ def main(argv=None) -> int:
         runs = []
         for k in range(args.repeats):
             runs.append(run_case(robot, case, init if case == "compliant_warm" else None, args.jobs,
-                                 args.floquet_row_refresh))
+                                 args.floquet_row_refresh, {"batch_columns": False} if args.no_batch_columns else None))
             print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}",
                   file=sys.stderr, flush=True)
         times = [r["wall_time_s"] for r in runs]

@@ -428,3 +428,21 @@ def test_saved_file_replaced_atomically(tmp_path):
     save_ground_toml(RigidGround("g", 0.7), path)
     assert load_ground(path).mu == 0.7
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.toml"]
+
+
+@pytest.mark.parametrize("name", ["peat", "peat_silva"])
+def test_array_contact_partials_equal_the_scalar_path(name):
+    """contact_partials_at (the batched fields' path) equals contact_partials entry by entry, in
+    contact, at the surface and out of it; a Hertz normal law as well."""
+    from hzd_pin.ground import CompliantGround, HertzNormal
+
+    grounds = [load_ground(name)]
+    grounds.append(CompliantGround(name="hertz", normal=HertzNormal(K=2e5), tangential=grounds[0].tangential, mu=0.6))
+    rng = np.random.default_rng(3)
+    dx, dx_dot, dz_dot = 0.003 * rng.standard_normal(9), 0.3 * rng.standard_normal(9), 0.4 * rng.standard_normal(9)
+    dz = np.array([0.004, 0.001, 1e-9, 0.0, -1e-9, -0.002, 0.008, 2e-3, 5e-4])
+    for ground in grounds:
+        arrays = ground.contact_partials_at(dx, dz, dx_dot, dz_dot)
+        for k in range(dz.size):
+            expected = ground.contact_partials(dx[k], dz[k], dx_dot[k], dz_dot[k])
+            np.testing.assert_allclose([a[k] for a in arrays], expected, rtol=1e-13, atol=1e-300)

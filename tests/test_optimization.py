@@ -1,5 +1,7 @@
 """The gait optimization problem (eq. 24): structure, derivatives and a short solve."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -35,6 +37,9 @@ def test_block_jacobian_equals_full_finite_differences(problem):
     """The shooting structure is exploited correctly: re-integrating only the affected
     segment gives the same columns as re-evaluating everything."""
     prob, x0 = problem
+    # the columns integrated one by one (each as evaluate() integrates it; the batched SSP columns
+    # are checked against reference columns in test_batched_ssp_columns_are_as_accurate_as_one_by_one)
+    prob = GaitProblem(prob.robot, prob.ground, prob.speed, dataclasses.replace(prob.options, batch_columns=False))
     g, Je, Ji = prob.jacobians(x0)
     rng = np.random.default_rng(0)
     for i in rng.choice(prob.layout.size, 8, replace=False):
@@ -45,6 +50,46 @@ def test_block_jacobian_equals_full_finite_differences(problem):
         np.testing.assert_allclose(Je[:, i], (full["eq"] - base["eq"]) / h, rtol=1e-6, atol=1e-6 * np.abs(Je[:, i]).max() + 1e-9)
         np.testing.assert_allclose(Ji[:, i], (full["ineq"] - base["ineq"]) / h, rtol=1e-6, atol=1e-6 * np.abs(Ji[:, i]).max() + 1e-9)
         assert g[i] == pytest.approx((full["cot"] - base["cot"]) / h, rel=1e-6, abs=1e-9)
+
+
+@pytest.mark.parametrize("where", ["cold start", "bundled gait"])
+def test_batched_ssp_columns_are_as_accurate_as_one_by_one(robot, where):
+    """The SSP block's Bezier and initial-state columns from one batched integration
+    (OptimizationOptions.batch_columns, GaitProblem._batched_columns) against reference columns:
+    the same forward differences with both segments integrated at rtol 1e-12.  At the cold start
+    (far from feasible: the batch's first take-off at 22 % of t_ssp, long tails) and at the bundled
+    peat gait (tails of ~35 us).  Measured: batch max 1.8e-5 / 1.1e-4 of the column's size, one by
+    one 1.4e-3 / 1.0e-4."""
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import decision_vector_from_gait
+    from hzd_pin.step import StepOptions
+
+    peat = load_ground("peat")
+    options = OptimizationOptions(max_floquet=1.0)
+    batched = GaitProblem(robot, peat, 2.0, options)
+    alone = GaitProblem(robot, peat, 2.0, dataclasses.replace(options, batch_columns=False))
+    tight = GaitProblem(robot, peat, 2.0, dataclasses.replace(options, step=StepOptions(rtol=1e-12, atol=1e-14)))
+    x = (initial_decision_vector(batched) if where == "cold start"
+         else decision_vector_from_gait(batched, load_gait(BUNDLED / "compliant_2.0.json")))
+    L = batched.layout
+    columns = [0, 9, 20, 27, L.z_ssp.start, L.z_ssp.start + 1, L.z_ssp.start + 3, L.z_ssp.start + 5]
+    (g_b, Je_b, Ji_b), (g_a, Je_a, Ji_a) = batched.jacobians(x), alone.jacobians(x)
+    assert batched.evaluations > 0
+    base = tight.evaluate(x)
+    errors = {"batched": [], "alone": []}
+    for i in columns:
+        h = FD_RELATIVE_STEP * max(abs(x[i]), tight.x_scale[i])
+        xp = x.copy()
+        xp[i] += h
+        out = tight.evaluate(xp)
+        ref = np.concatenate([[(out["cot"] - base["cot"]) / h], (out["eq"] - base["eq"]) / h,
+                              (out["ineq"] - base["ineq"]) / h])
+        for name, (g, Je, Ji) in (("batched", (g_b, Je_b, Ji_b)), ("alone", (g_a, Je_a, Ji_a))):
+            column = np.concatenate([[g[i]], Je[:, i], Ji[:, i]])
+            errors[name].append(np.abs(column - ref).max() / np.abs(ref).max())
+    assert max(errors["batched"]) < 1e-3
+    assert max(errors["batched"]) <= 2.0 * max(errors["alone"]) + 1e-6
+    assert not np.array_equal(Je_b[:, columns], Je_a[:, columns])  # the batch was used
 
 
 def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
@@ -122,13 +167,21 @@ def test_secant_update_is_broydens(robot):
 
 @pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
 def test_jacobian_shared_between_processes_is_identical(robot):
-    """jacobian_workers > 1 (forked copies compute shares of the columns) changes nothing."""
-    serial = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
-    shared = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0, jacobian_workers=3))
-    x0 = initial_decision_vector(serial)
-    for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
-        assert np.array_equal(a, b)
-    assert shared.evaluations == serial.evaluations
+    """jacobian_workers > 1 (forked copies compute shares of the columns) changes nothing with the
+    columns integrated one by one; with the batched SSP columns each process batches its own share,
+    so the columns differ by integration noise only."""
+    for batch in (False, True):
+        serial = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0, batch_columns=batch))
+        shared = GaitProblem(robot, load_ground("peat"), 2.0,
+                             OptimizationOptions(max_floquet=1.0, jacobian_workers=3, batch_columns=batch))
+        x0 = initial_decision_vector(serial)
+        for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
+            if batch:
+                a, b = np.atleast_2d(a), np.atleast_2d(b)
+                assert np.all(np.abs(a - b) <= 1e-3 * np.abs(a).max(axis=0) + 1e-9)
+            else:
+                assert np.array_equal(a, b)
+        assert shared.evaluations == serial.evaluations
 
 
 @pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
@@ -187,9 +240,10 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
     assert np.abs(forward).max() > 0
     np.testing.assert_allclose(rows[:, i], forward, rtol=2e-3, atol=2e-3 * np.abs(forward).max())
     monkeypatch.setattr(optimization, "FLOQUET_LAZY_MARGIN", 0.5 * slack)  # far inside: reused
-    free = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions())
-    g_free, Je_free, Ji_free = free.jacobians(x)
     for workers in (1, 2):
+        # the unbounded problem with the same processes: the same shares of the batched SSP columns
+        free = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions(jacobian_workers=workers))
+        g_free, Je_free, Ji_free = free.jacobians(x)
         lazy = GaitProblem(robot, load_ground("peat"), gait.speed,
                            OptimizationOptions(max_floquet=1.1, jacobian_workers=workers))
         lazy._floquet_row = rows.copy()

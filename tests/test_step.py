@@ -9,6 +9,7 @@ from conftest import make_runner
 from hzd_pin.floquet import finite_difference_jacobian
 from hzd_pin.ground import load_ground
 from hzd_pin.step import SAMPLES_PER_PHASE, HybridRunner, StepOptions, sample_step
+BUNDLED = __import__("pathlib").Path(__file__).resolve().parent.parent / "gaits"
 
 SALTATION_RTOL = 1e-6  # the issue's bound for saltation vs finite differences of the step map
 ENERGY_RTOL = 1e-6  # work of torques + ground work = change of energy
@@ -333,3 +334,56 @@ def test_joint_powers_equal_the_full_state_at_each_node(robot, exact):
             expected = np.array(expected)
             np.testing.assert_allclose(phase.joint_powers(Z, exact=exact), expected, rtol=0,
                                        atol=1e-10 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("variational", [False, True])
+def test_batched_stance_columns_are_each_columns_integration(robot, variational):
+    """integrate_stance_batch (one LSODA run of many finite-difference columns, then each column's
+    own tail after the batch's first take-off) against each column integrated alone at rtol 1e-12:
+    end state, Phi and the dense output, with every column taking off before the end (the tails'
+    crossing of the surface); a column above the ground and not moving in is left out (None)."""
+    from scipy.integrate import solve_ivp
+
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import FD_RELATIVE_STEP, GaitProblem, OptimizationOptions, decision_vector_from_gait
+    from hzd_pin.step import integrate_stance_batch
+
+    prob = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0))
+    x = decision_vector_from_gait(prob, load_gait(BUNDLED / "compliant_2.0.json"))
+    L = prob.layout
+    points = [x]
+    for i in (0, 17, 30, L.z_ssp.start + 1, L.z_ssp.start + 4):  # Bezier columns, z_CM (foot above the ground), p_z
+        xp = x.copy()
+        xp[i] += FD_RELATIVE_STEP * max(abs(x[i]), prob.x_scale[i])
+        points.append(xp)
+    away = x.copy()
+    away[L.z_ssp.start + 1] += 1e-3  # 1 mm above the ground ...
+    away[L.z_ssp.start + 4] = prob.mass * 1.0  # ... and moving up (zdot_CM = 1 m/s)
+    points.append(away)
+    runs = [prob.runner(p) for p in points]
+    duration = x[L.t_ssp] + 2e-4
+    results = integrate_stance_batch(runs, [p[L.z_ssp] for p in points], duration, variational)
+    assert results[-1] is None and all(r is not None for r in results[:-1])
+    times = np.linspace(0.0, duration, 40)
+    for (dense, z_end, phi), run, p in zip(results[:-1], runs, points):
+        ssp = run.ssp
+        if variational:
+            def fun(t, y):
+                f, J = ssp.linearization(y[:6])
+                return np.concatenate([f, (J @ y[6:].reshape(6, 6)).ravel()])
+            y0 = np.concatenate([p[L.z_ssp], np.eye(6).ravel()])
+        else:
+            fun, y0 = ssp, p[L.z_ssp]
+        ref = solve_ivp(fun, (0.0, duration), y0, method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True)
+        assert ssp.contact(ref.y[:6, -1]).deformation[1] < 0.0  # took off before the end
+        scale = np.maximum(np.abs(ref.y[:6, -1]), 1e-3)
+        # plain: LSODA's BDF steps (rtol 1e-9) drift by ~7e-7 near take-off, as in every column
+        # alike (their differences, the Jacobian's columns, are as accurate as one by one)
+        z_tol = 1e-8 if variational else 3e-6
+        assert np.max(np.abs(z_end - ref.y[:6, -1]) / scale) < z_tol
+        assert np.max(np.abs(dense(times)[:6] - ref.sol(times)[:6]).max(axis=1) / scale) < z_tol
+        if variational:
+            phi_ref = ref.y[6:, -1].reshape(6, 6)
+            assert np.abs(phi - phi_ref).max() < 1e-7 * np.abs(phi_ref).max()
+            assert np.abs(dense(times)[6:] - ref.sol(times)[6:]).max() < 1e-5 * np.abs(phi_ref).max()
+            np.testing.assert_allclose(dense(duration)[6:].reshape(6, 6), phi, rtol=1e-9, atol=1e-12)

@@ -304,3 +304,49 @@ def test_posture_table_terms_are_the_asked_rows(robot, guess):
     for _ in range(50):
         table.terms(0.3, STANCE_TERMS[:2])  # a new slice object per call: one block
     assert len(table._blocks) <= seen + 1
+
+
+# ----------------------------------------------------- batched stance field
+@pytest.mark.parametrize("ground", ["peat", "peat_silva"])
+def test_batched_stance_field_is_each_columns_field(robot, guess, ground):
+    """CompliantStanceBatch evaluates eq. (13) and its Jacobian of every column (own Bezier
+    coefficients, normalisation and state) as the column's own CompliantStance does: in and out of
+    contact, and for a column outside the posture tables' domain (its exact map)."""
+    from hzd_pin.step import HybridRunner
+    from hzd_pin.zero_dynamics import CompliantStanceBatch
+
+    law = load_ground(ground)
+    runs = [HybridRunner(robot, np.asarray(guess.alpha_ssp) + 0.01 * k, guess.alpha_flight,
+                         np.asarray(guess.xi_ssp) + [0.002 * k, 0.0], guess.xi_flight, law) for k in range(4)]
+    Z = np.array([in_contact_state(runs[0], penetration=0.004), in_contact_state(runs[1], penetration=-0.002),
+                  in_contact_state(runs[2], penetration=0.001, x=0.0), in_contact_state(runs[3], penetration=0.003)])
+    Z[3, 0] = runs[3].vc_ssp.xi_start + 1.4 * runs[3].vc_ssp.span  # phase 1.4: beyond TABLE_DOMAIN
+    for variational in (False, True):
+        batch = CompliantStanceBatch([r.ssp for r in runs], variational)
+        f, J = batch.linearization_at(Z.T)
+        for c, run in enumerate(runs):
+            f_c, J_c = run.ssp.linearization(Z[c])
+            np.testing.assert_allclose(f[:, c], f_c, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(J[c], J_c, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(batch.penetration(batch.initial_state(Z)),
+                                   [run.ssp.contact(z).deformation[1] for run, z in zip(runs, Z)], rtol=1e-12, atol=1e-15)
+        # the right-hand side and its banded Jacobian, against the dense block-diagonal one
+        y = batch.initial_state(Z) + 1e-3 * np.random.default_rng(1).standard_normal(batch.size * batch.width)
+        Y = batch.columns(y)
+        rhs = batch.columns(batch(0.0, y))
+        packed = batch.banded_jacobian(0.0, y)
+        w = batch.width
+        for c, run in enumerate(runs):
+            f_c, J_c = run.ssp.linearization(Y[c, :6])
+            expected = np.concatenate([f_c, (J_c @ Y[c, 6:].reshape(6, 6)).ravel()]) if variational else f_c
+            np.testing.assert_allclose(rhs[c], expected, rtol=1e-12, atol=1e-9)
+            block = np.zeros((w, w))
+            block[:6, :6] = J_c
+            if variational:
+                block[6:, 6:] = np.kron(J_c, np.eye(6))
+            dense = np.zeros((w, w))  # unpack: jac[i, j] = packed[w - 1 + i - j, j]
+            for i in range(w):
+                for j in range(w):
+                    dense[i, j] = packed[w - 1 + i - j, c * w + j]
+            np.testing.assert_allclose(dense, block, rtol=1e-12, atol=1e-9)
+        assert packed.shape == (2 * w - 1, batch.size * w)
