@@ -55,7 +55,7 @@ from .gait_builder import phase_work
 from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
-from .step import HybridRunner, StepOptions, integrate_stance_batch
+from .step import HybridRunner, StanceBatch, StepOptions
 from .transitions import inelastic_impact
 
 __all__ = ["OptimizationOptions", "GaitProblem", "OptimizationResult", "optimize_gait", "solve", "restore_feasibility",
@@ -445,7 +445,7 @@ class GaitProblem:
             seg_s, seg_f = segments(run)
         out = self._assemble(run, x, seg_s, seg_f)
         out["segments"] = (seg_s, seg_f)
-        if segments is None:
+        if segments is None and run is None:  # only what evaluate() itself integrated
             self._cache = {key: out}
         return out
 
@@ -685,10 +685,10 @@ class GaitProblem:
         :meth:`evaluate` at ``x`` if the caller has it; the one-entry cache may hold another point).
 
         With ``options.jacobian_workers`` > 1 the columns are shared between this process and
-        forked copies of it (:func:`_columns_in_fork`); every column integrated alone is computed
-        exactly as in the serial loop (the same to the last bit), the batched SSP columns
-        (``options.batch_columns``) by a batch of each process's share: they differ from the serial
-        ones by integration noise."""
+        forked copies of it (:func:`_columns_in_fork`); every column is computed exactly as in
+        the serial loop, so the result is the same to the last bit (the batched SSP columns'
+        shared integration, ``options.batch_columns``, runs before the fork; each process carries
+        on its own share of the columns from it)."""
         x = np.asarray(x, dtype=float)
         base = self.evaluate(x) if base is None else base
         n = self.layout.size
@@ -720,8 +720,10 @@ class GaitProblem:
             base = plain if lazy else base
         variational = bound is not None and not lazy
         workers = min(self.options.jacobian_workers, n) if base["ok"] and _CAN_FORK else 1
+        # the batched SSP columns' shared integration, before any fork: the children inherit it
+        plan = self._batch_plan(x, base, variational)
         if workers <= 1:
-            columns = self._columns(x, base, range(n), variational)
+            columns = self._columns(x, base, range(n), variational, plan)
         else:
             # the SSP columns re-integrate the stiff phase (~10x the cost of a flight column):
             # deal each block out in turn so that every process gets its share of both
@@ -729,11 +731,11 @@ class GaitProblem:
             order = np.concatenate([ssp, flight, both])
             shares = [order[k::workers] for k in range(workers)]
             global _FORK_TASK
-            _FORK_TASK = (self, x, base, variational)  # inherited by the forked children
+            _FORK_TASK = (self, x, base, variational, plan)  # inherited by the forked children
             try:
                 with multiprocessing.get_context("fork").Pool(workers - 1) as pool:
                     pending = pool.map_async(_columns_in_fork, shares[1:])
-                    columns = self._columns(x, base, shares[0], variational)
+                    columns = self._columns(x, base, shares[0], variational, plan)
                     for part in pending.get():
                         columns.update(part)
             finally:
@@ -772,14 +774,16 @@ class GaitProblem:
         self._floquet_row = Jy / S
         return self._floquet_row.copy()
 
-    def _columns(self, x, base, indices, variational: bool | None = None) -> dict:
+    def _columns(self, x, base, indices, variational: bool | None = None, plan=None) -> dict:
         """``{i: (dCoT/dx_i, deq/dx_i, dineq/dx_i)}`` by forward differences; a variable of one
         shooting block re-integrates only that block's segment (with its fundamental matrix when
         ``variational``; without it h_Lambda's entries are NaN)."""
         L = self.layout
+        if variational is None:
+            variational = self.options.max_floquet is not None
         ssp_vars, flight_vars, _ = self.blocks()
         seg_s0, seg_f0 = base["segments"] if base["segments"] else (None, None)
-        out_columns = self._batched_columns(x, base, indices, variational)
+        out_columns = self._batched_columns(plan, base, indices) if plan is not None else {}
         for i in indices:
             i = int(i)
             if i in out_columns:
@@ -806,21 +810,16 @@ class GaitProblem:
         xp[i] += h
         return xp, h
 
-    def _batched_columns(self, x, base, indices, variational: bool) -> dict:
-        """The columns of :meth:`_columns` for the SSP block's Bezier and initial-state variables
-        from one batched integration of their SSP segments with the base point's
-        (:func:`hzd_pin.step.integrate_stance_batch`; compliant ground, LSODA, with
-        ``options.batch_columns``), differenced against the batch's own base column.  Columns the
-        batch leaves out (or a failed base) are not returned: :meth:`_columns` integrates them alone."""
+    def _batch_plan(self, x, base, variational: bool):
+        """The shared part of the batched SSP columns (``options.batch_columns``, compliant ground,
+        LSODA): the SSP block's Bezier and initial-state variables' points, steps and runners and
+        their :class:`hzd_pin.step.StanceBatch` with the base point as column 0, or None."""
         L = self.layout
         if not (self.options.batch_columns and self.kind == "compliant" and base["ok"]):
-            return {}
-        ssp_vars = set(self.blocks()[0].tolist()) - {L.t_ssp}
+            return None
         initial = set(np.arange(L.size)[L.z_ssp].tolist())
         # the initial-state columns first: they share the base point's posture table (PostureCache)
-        chosen = sorted((int(i) for i in indices if int(i) in ssp_vars), key=lambda i: (i not in initial, i))
-        if len(chosen) < 2:
-            return {}
+        chosen = sorted((int(i) for i in self.blocks()[0] if int(i) != L.t_ssp), key=lambda i: (i not in initial, i))
         points, steps = [x], [0.0]
         for i in chosen:
             xp, h = self._perturbed(x, i)
@@ -829,27 +828,34 @@ class GaitProblem:
         try:
             runners = [self.runner(p) for p in points]
         except ValueError:
-            return {}
+            return None
         if runners[0].ssp_method != "LSODA":
-            return {}
+            return None
+        batch = StanceBatch(runners, [p[L.z_ssp] for p in points], x[L.t_ssp], variational)
+        return (chosen, points, steps, runners, batch) if batch.column(0) is not None else None
+
+    def _batched_columns(self, plan, base, indices) -> dict:
+        """The columns of :meth:`_columns` among ``indices`` that the batch ``plan`` (:meth:`_batch_plan`)
+        has, differenced against the batch's own base column.  Columns it leaves out (or all, where
+        its base fails) are not returned: :meth:`_columns` integrates them alone."""
+        chosen, points, steps, runners, batch = plan
         seg_f0 = base["segments"][1]
-        t_s = x[L.t_ssp]
-        results = integrate_stance_batch(runners, [p[L.z_ssp] for p in points], t_s, variational)
-        if results[0] is None:
-            return {}
+        t_s = points[0][self.layout.t_ssp]
 
         def evaluate(k):
-            dense, z_end, phi = results[k]
+            dense, z_end, phi = batch.column(k)
             seg = self._segment_from(runners[k], "ssp", dense, z_end, phi, t_s)
             return self.evaluate(points[k], segments=lambda run: (seg, seg_f0), run=runners[k])
 
+        wanted = set(int(i) for i in indices)
+        todo = [(k, i) for k, i in enumerate(chosen, start=1) if i in wanted and batch.column(k) is not None]
+        if not todo:
+            return {}
         base_b = evaluate(0)
         if not base_b["ok"]:
             return {}
         out_columns = {}
-        for k, i in enumerate(chosen, start=1):
-            if results[k] is None:
-                continue
+        for k, i in todo:
             out, h = evaluate(k), steps[k]
             out_columns[i] = ((out["cot"] - base_b["cot"]) / h, (out["eq"] - base_b["eq"]) / h,
                               (out["ineq"] - base_b["ineq"]) / h)
@@ -858,7 +864,7 @@ class GaitProblem:
 
 _CAN_FORK = "fork" in multiprocessing.get_all_start_methods()
 
-_FORK_TASK = None  # (problem, x, base evaluation) of the Jacobian in progress, for the forked children
+_FORK_TASK = None  # (problem, x, base evaluation, variational, batch plan) of the Jacobian in progress, for the forked children
 
 
 def available_cores() -> int:
@@ -868,8 +874,8 @@ def available_cores() -> int:
 
 def _columns_in_fork(indices) -> dict:
     """A forked child's share of :meth:`GaitProblem.jacobians` (the problem is inherited, not pickled)."""
-    problem, x, base, variational = _FORK_TASK
-    return problem._columns(x, base, indices, variational)
+    problem, x, base, variational, plan = _FORK_TASK
+    return problem._columns(x, base, indices, variational, plan)
 
 
 @dataclass

@@ -32,7 +32,7 @@ from .transitions import compliant_landing, compliant_takeoff, rigid_landing, ri
 from .virtual_constraints import VirtualConstraint
 from .zero_dynamics import CompliantStance, Flight, RigidStance
 
-__all__ = ["StepOptions", "StepResult", "HybridRunner", "hybrid_step", "sample_step", "integrate_stance_batch", "STATUS", "METHODS", "GROUND_PHASES"]
+__all__ = ["StepOptions", "StepResult", "HybridRunner", "hybrid_step", "sample_step", "integrate_stance_batch", "StanceBatch", "STATUS", "METHODS", "GROUND_PHASES"]
 
 METHODS = ("Radau", "BDF", "LSODA", "DOP853", "RK45")  # scipy solve_ivp methods we allow
 STATUS = {
@@ -457,7 +457,7 @@ class _BatchColumn:
     def __call__(self, t):
         t = np.asarray(t, dtype=float)
         tt = np.atleast_1d(t)
-        out = np.empty((self._width, tt.size))
+        out = np.full((self._width, tt.size), np.nan)  # NaN where t is (as solve_ivp's dense output would give)
         head = tt <= self._t_split
         if head.any():
             out[:, head] = self._shared(tt[head])[self._c]
@@ -474,8 +474,8 @@ class _BatchColumn:
 
 
 def _tail(run, z, phi, t_start: float, duration: float, variational: bool):
-    """One column of :func:`integrate_stance_batch` carried on alone from ``t_start`` to ``duration``:
-    DOP853 up to the foot's crossing of the surface (where the ground laws switch, a terminal event),
+    """One column of :class:`StanceBatch` carried on alone from ``t_start`` to ``duration``:
+    TAIL_METHOD up to the foot's crossing of the surface (where the ground laws switch, a terminal event),
     then on the other branch (a tail longer than SHORT_TAIL in one piece with the runner's SSP method);
     ``(pieces, z_end, Phi_end)`` or None where an integration fails."""
     ssp = run.ssp
@@ -506,16 +506,17 @@ def _tail(run, z, phi, t_start: float, duration: float, variational: bool):
     return pieces, z, phi
 
 
-def integrate_stance_batch(runners, Z0, duration: float, variational: bool) -> list:
+class StanceBatch:
     """The compliant SSPs of ``runners`` (one finite-difference column each, same ground and
     options) from their states ``Z0`` (C, 6) for the same ``duration``, as one LSODA integration
-    of :class:`~hzd_pin.zero_dynamics.CompliantStanceBatch` with its banded Jacobian.
+    of :class:`~hzd_pin.zero_dynamics.CompliantStanceBatch` with its banded Jacobian; each column's
+    own rest on demand (:meth:`column`).
 
     The ground laws switch where a foot crosses the surface, each column at its own instant, and
     the normal law's ``dz**nu`` is not smooth there: near take-off, where the steps are long, one
     integrator stepping through every column's switch would cut its steps at each.  The batch
-    therefore stops at the first take-off among its columns (a terminal event on the smallest
-    penetration), and from there each column is carried on to ``duration`` by its own integration
+    therefore stops where the first of its columns crosses the surface (a terminal event on the smallest
+    penetration: the take-off of the laws whose guard is the penetration), and from there each column is carried on to ``duration`` by its own integration
     up to its own crossing and beyond (:func:`_tail`).  The touchdown switches stay in the batch:
     the first steps are short anyway (measured on the bundled peat gait raised by 1e-8..1e-4 m, the
     columns' errors against rtol 1e-13 stayed at or below the columns integrated one by one).  A
@@ -523,54 +524,74 @@ def integrate_stance_batch(runners, Z0, duration: float, variational: bool) -> l
     batch's steps, so their differences to the base column (the first) carry correlated, not
     independent, integration errors.
 
-    Returns per column ``(dense, z_end, Phi)`` as in a solve_ivp solution (dense(t): the state, then
-    Phi's rows), or None for a column left out or failed (the caller integrates it alone)."""
-    from .zero_dynamics import CompliantStanceBatch
+    The batch is integrated at construction (``ok``: it ran); the tails are each column's alone, so
+    processes forked after it can share them (:meth:`hzd_pin.optimization.GaitProblem.jacobians`)."""
 
-    Z0 = np.asarray(Z0, dtype=float)
-    out = [None] * len(runners)
-    deformation = [run.ssp.contact(z).deformation for run, z in zip(runners, Z0)]
-    members = [c for c, d in enumerate(deformation) if d[1] > 0.0 or d[3] > 0.0]  # in the ground, or moving in
-    if len(members) < 2:
-        return out
-    opts = runners[0].options
-    batch = CompliantStanceBatch([runners[c].ssp for c in members], variational)
-    width = batch.width
-    atol = np.tile(np.concatenate([np.full(6, opts.atol), np.full(width - 6, opts.rtol)]), batch.size)
+    def __init__(self, runners, Z0, duration: float, variational: bool):
+        from .zero_dynamics import CompliantStanceBatch
 
-    def first_takeoff(t, y):
-        return float(batch.penetration(y).min())
-
-    first_takeoff.terminal, first_takeoff.direction = True, -1.0
-    try:
-        sol = solve_ivp(batch, (0.0, duration), batch.initial_state(Z0[members]), method="LSODA", rtol=opts.rtol,
-                        atol=atol, dense_output=True, events=first_takeoff, jac=batch.banded_jacobian,
-                        lband=width - 1, uband=width - 1)
-    except ERRORS_AS_FAILURES:
-        return out
-    if sol.status == -1:
-        return out
-    # at the first take-off the tails start from the last step before it: the step that crossed it
-    # stepped over that column's switch, and the state the event interpolates inside it is off by
-    # ~1e-6 (measured, peat gait, BDF steps); the step points before it are integrated states
-    last = -2 if sol.status == 1 and sol.t.size > 2 else -1
-    t_split = float(sol.t[last])
-    shared = _BatchOutput(sol.sol, batch)
-    Y = batch.columns(sol.y[:, last])
-    for k, c in enumerate(members):
-        y = Y[k]
-        phi = y[6:].reshape(6, 6) if variational else None
-        if t_split >= duration:
-            out[c] = (_BatchColumn(shared, k, width, t_split), y[:6].copy(), phi)
-            continue
+        self.runners, self.duration, self.variational = list(runners), float(duration), bool(variational)
+        Z0 = np.asarray(Z0, dtype=float)
+        self.members, self._index, self._columns, self.ok = [], {}, {}, False
         try:
-            tail = _tail(runners[c], y[:6].copy(), phi, t_split, duration, variational)
+            deformation = [run.ssp.contact(z).deformation for run, z in zip(self.runners, Z0)]
+            self.members = [c for c, d in enumerate(deformation) if d[1] > 0.0 or d[3] > 0.0]  # in the ground, or moving in
+            if len(self.members) < 2 or self.members[0] != 0:  # no batch without the base column (the first)
+                return
+            self._index = {c: k for k, c in enumerate(self.members)}
+            opts = self.runners[0].options
+            batch = self._batch = CompliantStanceBatch([self.runners[c].ssp for c in self.members], variational)
+            atol = np.tile(np.concatenate([np.full(6, opts.atol), np.full(batch.width - 6, opts.rtol)]), batch.size)
+
+            def first_crossing(t, y):
+                return float(batch.penetration(y).min())
+
+            first_crossing.terminal, first_crossing.direction = True, -1.0
+            sol = solve_ivp(batch, (0.0, self.duration), batch.initial_state(Z0[self.members]), method="LSODA",
+                            rtol=opts.rtol, atol=atol, dense_output=True, events=first_crossing,
+                            jac=batch.banded_jacobian, lband=batch.band, uband=batch.band)
         except ERRORS_AS_FAILURES:
-            continue
-        if tail is not None:
-            pieces, z_end, phi_end = tail
-            out[c] = (_BatchColumn(shared, k, width, t_split, pieces), z_end, phi_end)
-    return out
+            return
+        if sol.status == -1:
+            return
+        # at the first take-off the tails start from the last step before it: the step that crossed it
+        # stepped over that column's switch, and the state the event interpolates inside it is off by
+        # ~1e-6 (measured, peat gait, BDF steps); the step points before it are integrated states
+        last = -2 if sol.status == 1 else -1  # t[-2] = 0 if it took off in the first step: the columns alone
+        self.t_split = float(sol.t[last])
+        self._shared = _BatchOutput(sol.sol, batch)
+        self._Y = batch.columns(sol.y[:, last])
+        self.ok = True
+
+    def column(self, c: int):
+        """Column c as ``(dense, z_end, Phi)`` like a solve_ivp solution (dense(t): the state, then
+        Phi's rows), or None where it is left out or its tail fails (integrate it alone)."""
+        if not self.ok or c not in self._index:
+            return None
+        if c not in self._columns:
+            self._columns[c] = self._column(c)
+        return self._columns[c]
+
+    def _column(self, c: int):
+        k, width = self._index[c], self._batch.width
+        y = self._Y[k]
+        phi = y[6:].reshape(6, 6) if self.variational else None
+        if self.t_split >= self.duration:
+            return _BatchColumn(self._shared, k, width, self.t_split), y[:6].copy(), phi
+        try:
+            tail = _tail(self.runners[c], y[:6].copy(), phi, self.t_split, self.duration, self.variational)
+        except ERRORS_AS_FAILURES:
+            return None
+        if tail is None:
+            return None
+        pieces, z_end, phi_end = tail
+        return _BatchColumn(self._shared, k, width, self.t_split, pieces), z_end, phi_end
+
+
+def integrate_stance_batch(runners, Z0, duration: float, variational: bool) -> list:
+    """:class:`StanceBatch`'s columns, all of them: per column ``(dense, z_end, Phi)`` or None."""
+    batch = StanceBatch(runners, Z0, duration, variational)
+    return [batch.column(c) for c in range(len(batch.runners))]
 
 
 def first_stepped_over(sol, funs, times, detected: bool, xtol: float, values=None):

@@ -389,8 +389,8 @@ class CompliantStanceBatch:
 
     The state is column-major, ``y = [y_0, y_1, ...]`` with ``y_c = z_c`` (6) or, with the
     variational equations, ``[z_c, Phi_c]`` (6 + 36, Phi row-major): the system's Jacobian is block
-    diagonal, banded with half-bandwidth ``width - 1`` (:meth:`banded_jacobian`, LSODA's
-    ``lband``/``uband``).  Every column needs its posture table (the phases' ``posture``); a phase
+    diagonal, banded with half-bandwidth ``band`` (5; 30 with Phi, whose block ``kron(df/dz, I)`` couples
+    entries 6 apart: :meth:`banded_jacobian`, LSODA's ``lband``/``uband``).  Every column needs its posture table (the phases' ``posture``); a phase
     outside the tables' common domain takes that column's exact map, as in :meth:`PostureTable.terms`."""
 
     def __init__(self, phases, variational: bool):
@@ -411,11 +411,16 @@ class CompliantStanceBatch:
         self._xi0 = np.array([p.constraint.xi_start for p in self.phases])
         self._span = np.array([p.constraint.span for p in self.phases])
         w, n = self.width, self.size * self.width
-        # banded storage of the block-diagonal Jacobian: packed[w - 1 + i - j, j] = jac[i, j]
+        self.band = 30 if variational else 5
+        # banded storage of the block-diagonal Jacobian: packed[band + i - j, j] = jac[i, j], the
+        # blocks' entries within the band (those outside it vanish identically)
         i, j = np.meshgrid(np.arange(w), np.arange(w), indexing="ij")
+        inside = (np.abs(i - j) <= self.band).ravel()
         offsets = (np.arange(self.size) * w)[:, None, None]
-        self._band_rows, self._band_cols = (w - 1 + i - j + 0 * offsets).ravel(), (j + offsets).ravel()
-        self._band_shape = (2 * w - 1, n)
+        rows, cols = (self.band + i - j + 0 * offsets).reshape(self.size, -1), (j + offsets).reshape(self.size, -1)
+        self._band_rows, self._band_cols = rows[:, inside].ravel(), cols[:, inside].ravel()
+        self._band_inside = inside
+        self._band_shape = (2 * self.band + 1, n)
 
     def initial_state(self, Z0) -> np.ndarray:
         """``y(0)`` from the columns' initial states ``Z0`` (C, 6) (Phi(0) = I)."""
@@ -489,7 +494,7 @@ class CompliantStanceBatch:
         return np.hstack([f.T, dPhi.reshape(self.size, 36)]).ravel()
 
     def banded_jacobian(self, t, y) -> np.ndarray:
-        """d(rhs)/dy in LSODA's banded storage (``lband = uband = width - 1``): per column df/dz,
+        """d(rhs)/dy in LSODA's banded storage (``lband = uband = band``): per column df/dz,
         and with Phi the block ``kron(df/dz, I)`` (d/dz of ``(df/dz) Phi`` neglected, as in
         :meth:`hzd_pin.step.HybridRunner.integrate_phase`)."""
         Y = y.reshape(self.size, self.width)
@@ -501,7 +506,7 @@ class CompliantStanceBatch:
         else:
             blocks = J
         packed = np.zeros(self._band_shape)
-        packed[self._band_rows, self._band_cols] = blocks.ravel()
+        packed[self._band_rows, self._band_cols] = blocks.reshape(self.size, -1)[:, self._band_inside].ravel()
         return packed
 
     def penetration(self, y) -> np.ndarray:

@@ -167,20 +167,15 @@ def test_secant_update_is_broydens(robot):
 
 @pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
 def test_jacobian_shared_between_processes_is_identical(robot):
-    """jacobian_workers > 1 (forked copies compute shares of the columns) changes nothing with the
-    columns integrated one by one; with the batched SSP columns each process batches its own share,
-    so the columns differ by integration noise only."""
-    for batch in (False, True):
+    """jacobian_workers > 1 (forked copies compute shares of the columns) changes nothing, with the
+    batched SSP columns (their shared integration before the fork) and with every column alone."""
+    for batch in (True, False):
         serial = GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(max_floquet=1.0, batch_columns=batch))
         shared = GaitProblem(robot, load_ground("peat"), 2.0,
                              OptimizationOptions(max_floquet=1.0, jacobian_workers=3, batch_columns=batch))
         x0 = initial_decision_vector(serial)
         for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
-            if batch:
-                a, b = np.atleast_2d(a), np.atleast_2d(b)
-                assert np.all(np.abs(a - b) <= 1e-3 * np.abs(a).max(axis=0) + 1e-9)
-            else:
-                assert np.array_equal(a, b)
+            assert np.array_equal(a, b)
         assert shared.evaluations == serial.evaluations
 
 
@@ -240,10 +235,9 @@ def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
     assert np.abs(forward).max() > 0
     np.testing.assert_allclose(rows[:, i], forward, rtol=2e-3, atol=2e-3 * np.abs(forward).max())
     monkeypatch.setattr(optimization, "FLOQUET_LAZY_MARGIN", 0.5 * slack)  # far inside: reused
+    free = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions())
+    g_free, Je_free, Ji_free = free.jacobians(x)
     for workers in (1, 2):
-        # the unbounded problem with the same processes: the same shares of the batched SSP columns
-        free = GaitProblem(robot, load_ground("peat"), gait.speed, OptimizationOptions(jacobian_workers=workers))
-        g_free, Je_free, Ji_free = free.jacobians(x)
         lazy = GaitProblem(robot, load_ground("peat"), gait.speed,
                            OptimizationOptions(max_floquet=1.1, jacobian_workers=workers))
         lazy._floquet_row = rows.copy()

@@ -337,11 +337,13 @@ def test_joint_powers_equal_the_full_state_at_each_node(robot, exact):
 
 
 @pytest.mark.parametrize("variational", [False, True])
-def test_batched_stance_columns_are_each_columns_integration(robot, variational):
+@pytest.mark.parametrize("end", ["after take-off", "in contact"])
+def test_batched_stance_columns_are_each_columns_integration(robot, variational, end):
     """integrate_stance_batch (one LSODA run of many finite-difference columns, then each column's
     own tail after the batch's first take-off) against each column integrated alone at rtol 1e-12:
-    end state, Phi and the dense output, with every column taking off before the end (the tails'
-    crossing of the surface); a column above the ground and not moving in is left out (None)."""
+    end state, Phi and the dense output -- with every column taking off before the end (the tails'
+    crossing of the surface), and with all still in contact at the end (no tails); a column above
+    the ground and not moving in is left out (None)."""
     from scipy.integrate import solve_ivp
 
     from hzd_pin.gait import load_gait
@@ -361,7 +363,7 @@ def test_batched_stance_columns_are_each_columns_integration(robot, variational)
     away[L.z_ssp.start + 4] = prob.mass * 1.0  # ... and moving up (zdot_CM = 1 m/s)
     points.append(away)
     runs = [prob.runner(p) for p in points]
-    duration = x[L.t_ssp] + 2e-4
+    duration = x[L.t_ssp] + 2e-4 if end == "after take-off" else 0.5 * x[L.t_ssp]
     results = integrate_stance_batch(runs, [p[L.z_ssp] for p in points], duration, variational)
     assert results[-1] is None and all(r is not None for r in results[:-1])
     times = np.linspace(0.0, duration, 40)
@@ -375,7 +377,7 @@ def test_batched_stance_columns_are_each_columns_integration(robot, variational)
         else:
             fun, y0 = ssp, p[L.z_ssp]
         ref = solve_ivp(fun, (0.0, duration), y0, method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True)
-        assert ssp.contact(ref.y[:6, -1]).deformation[1] < 0.0  # took off before the end
+        assert (ssp.contact(ref.y[:6, -1]).deformation[1] < 0.0) == (end == "after take-off")
         scale = np.maximum(np.abs(ref.y[:6, -1]), 1e-3)
         # plain: LSODA's BDF steps (rtol 1e-9) drift by ~7e-7 near take-off, as in every column
         # alike (their differences, the Jacobian's columns, are as accurate as one by one)

@@ -344,9 +344,9 @@ def test_batched_stance_field_is_each_columns_field(robot, guess, ground):
             block[:6, :6] = J_c
             if variational:
                 block[6:, 6:] = np.kron(J_c, np.eye(6))
-            dense = np.zeros((w, w))  # unpack: jac[i, j] = packed[w - 1 + i - j, j]
+            dense = np.zeros((w, w))  # unpack: jac[i, j] = packed[band + i - j, j], 0 outside the band
             for i in range(w):
                 for j in range(w):
-                    dense[i, j] = packed[w - 1 + i - j, c * w + j]
+                    dense[i, j] = packed[batch.band + i - j, c * w + j] if abs(i - j) <= batch.band else 0.0
             np.testing.assert_allclose(dense, block, rtol=1e-12, atol=1e-9)
-        assert packed.shape == (2 * w - 1, batch.size * w)
+        assert packed.shape == (2 * batch.band + 1, batch.size * w)
