@@ -17,9 +17,10 @@ h_Lambda row is computed in every Jacobian, as before session 8) for paired comp
 ``--floquet-row-refresh K`` sets ``OptimizationOptions.floquet_row_refresh`` (default: the library's, 1 =
 exact h_Lambda rows; K > 1: Broyden secant rows in between, compliant ground inside the bound).
 
-``--no-batch-columns`` integrates the compliant SSP's finite-difference columns one by one
-(``OptimizationOptions.batch_columns = False``, the computation before session 13; the 2.1 m/s
-neighbour is made with the library's default either way, so both runs warm-start from the same gait).
+``--batch-columns`` integrates the compliant SSP's finite-difference columns as one batch
+(``OptimizationOptions.batch_columns = True``, session 13, opt-in; the 2.1 m/s neighbour is made with
+the library's default either way, so both runs warm-start from the same gait).  The Jacobian table
+times both.
 
 ``--jobs N`` runs every optimization with N processes sharing each Jacobian (``hzd-pin optimize
 --jobs``; default 1).  ``--jacobian`` first prints the per-Jacobian table: one finite-difference
@@ -68,8 +69,8 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     from hzd_pin.optimization import GaitProblem, decision_vector_from_gait
 
     rows = []
-    for kind, ground, batch in (("rigid", "rigid", True), ("compliant", "peat", True),
-                                ("compliant, SSP columns one by one", "peat", False)):
+    for kind, ground, batch in (("rigid", "rigid", False), ("compliant", "peat", False),
+                                ("compliant, SSP columns batched (--batch-columns)", "peat", True)):
         times = {}
         for workers in (1, jobs):
             # exact rows in every repeat (the secant rows would make every other repeat cheaper)
@@ -111,9 +112,9 @@ def main(argv=None) -> int:
     parser.add_argument("--floquet-row-refresh", type=int, default=None,
                         help="OptimizationOptions.floquet_row_refresh (default: the library's; 1: h_Lambda's rows "
                              "exact in every Jacobian)")
-    parser.add_argument("--no-batch-columns", action="store_true",
-                        help="OptimizationOptions.batch_columns = False: the compliant SSP's finite-difference "
-                             "columns integrated one by one (before session 13)")
+    parser.add_argument("--batch-columns", action="store_true",
+                        help="OptimizationOptions.batch_columns = True: the compliant SSP's finite-difference "
+                             "columns integrated as one batch (session 13, opt-in)")
     parser.add_argument("--lazy-margin", type=float, default=None,
                         help="FLOQUET_LAZY_MARGIN for this run (inf: the h_Lambda row in every Jacobian)")
     args = parser.parse_args(argv)
@@ -139,7 +140,7 @@ def main(argv=None) -> int:
         runs = []
         for k in range(args.repeats):
             runs.append(run_case(robot, case, init if case == "compliant_warm" else None, args.jobs,
-                                 args.floquet_row_refresh, {"batch_columns": False} if args.no_batch_columns else None))
+                                 args.floquet_row_refresh, {"batch_columns": True} if args.batch_columns else None))
             print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}",
                   file=sys.stderr, flush=True)
         times = [r["wall_time_s"] for r in runs]

@@ -39,7 +39,7 @@ def test_block_jacobian_equals_full_finite_differences(problem):
     prob, x0 = problem
     # the columns integrated one by one (each as evaluate() integrates it; the batched SSP columns
     # are checked against reference columns in test_batched_ssp_columns_are_as_accurate_as_one_by_one)
-    prob = GaitProblem(prob.robot, prob.ground, prob.speed, dataclasses.replace(prob.options, batch_columns=False))
+    assert not prob.options.batch_columns
     g, Je, Ji = prob.jacobians(x0)
     rng = np.random.default_rng(0)
     for i in rng.choice(prob.layout.size, 8, replace=False):
@@ -65,7 +65,7 @@ def test_batched_ssp_columns_are_as_accurate_as_one_by_one(robot, where):
     from hzd_pin.step import StepOptions
 
     peat = load_ground("peat")
-    options = OptimizationOptions(max_floquet=1.0)
+    options = OptimizationOptions(max_floquet=1.0, batch_columns=True)
     batched = GaitProblem(robot, peat, 2.0, options)
     alone = GaitProblem(robot, peat, 2.0, dataclasses.replace(options, batch_columns=False))
     tight = GaitProblem(robot, peat, 2.0, dataclasses.replace(options, step=StepOptions(rtol=1e-12, atol=1e-14)))
