@@ -219,8 +219,8 @@ class OptimizationOptions:
     # one Jacobian 5.17 -> 3.71 s serial, 4.24 -> 3.47 s on 2 processes, its columns more accurate --
     # but the optimizer's path moves with them: warm start 2.0 -> 2.1 m/s 70.0 -> 135.2 s (18 -> 29
     # iterations, CoT 0.1750 -> 0.1738), the peat chain 2.0..2.3 m/s 584 -> 708 s of work (91 -> 126
-    # iterations, 13 % less per iteration; CoT +0.2 % at 2.1, -0.6 % at 2.2, -3.2 % at 2.3 m/s).  Slower where the
-    # time targets are measured: not the default
+    # iterations, 13 % less per iteration; CoT +0.2 % at 2.1, -0.6 % at 2.2, -3.2 % at 2.3 m/s).
+    # Slower where the time targets are measured: not the default
     batch_columns: bool = False
     # processes that share the finite-difference columns of one Jacobian (this one + forked copies;
     # POSIX only, else 1).  1 in studies, whose workers are already one optimization per core

@@ -475,25 +475,24 @@ class _BatchColumn:
 
 def _tail(run, z, phi, t_start: float, duration: float, variational: bool):
     """One column of :class:`StanceBatch` carried on alone from ``t_start`` to ``duration``:
-    TAIL_METHOD up to the foot's crossing of the surface (where the ground laws switch, a terminal event),
-    then on the other branch (a tail longer than SHORT_TAIL in one piece with the runner's SSP method);
-    ``(pieces, z_end, Phi_end)`` or None where an integration fails."""
+    TAIL_METHOD up to the foot's crossing of the surface (where the ground laws switch, a terminal
+    event), then on the other branch (a tail longer than SHORT_TAIL in one piece with the runner's SSP
+    method); ``(pieces, z_end, Phi_end)`` or None where an integration fails."""
     ssp = run.ssp
 
     def surface(t, y):
         return ssp.contact(y[:6]).deformation[1]
 
     surface.terminal, surface.direction = True, 0.0
-    if duration - t_start > SHORT_TAIL:
-        sol = run.integrate_phase(ssp, z, duration - t_start, run.ssp_method, variational)
-        if sol.status != 0:
-            return None
-        return [(t_start, sol.sol, phi)], sol.y[:6, -1].copy(), (sol.y[6:, -1].reshape(6, 6) @ phi if variational else None)
+    short = duration - t_start <= SHORT_TAIL
     pieces, t = [], t_start
     for _ in range(2):
         left = duration - t
-        sol = run.integrate_phase(ssp, z, left, TAIL_METHOD, variational, events=[surface] if not pieces else None,
-                                  first_step=left)
+        if short:
+            sol = run.integrate_phase(ssp, z, left, TAIL_METHOD, variational, events=None if pieces else [surface],
+                                      first_step=left)
+        else:
+            sol = run.integrate_phase(ssp, z, left, run.ssp_method, variational)
         if sol.status == -1:
             return None
         pieces.append((t, sol.sol, phi))
@@ -515,9 +514,10 @@ class StanceBatch:
     The ground laws switch where a foot crosses the surface, each column at its own instant, and
     the normal law's ``dz**nu`` is not smooth there: near take-off, where the steps are long, one
     integrator stepping through every column's switch would cut its steps at each.  The batch
-    therefore stops where the first of its columns crosses the surface (a terminal event on the smallest
-    penetration: the take-off of the laws whose guard is the penetration), and from there each column is carried on to ``duration`` by its own integration
-    up to its own crossing and beyond (:func:`_tail`).  The touchdown switches stay in the batch:
+    therefore stops where the first of its columns crosses the surface (a terminal event on the
+    smallest penetration: the take-off of the laws whose guard is the penetration), and from there
+    each column is carried on to ``duration`` by its own integration up to its own crossing and
+    beyond (:func:`_tail`).  The touchdown switches stay in the batch:
     the first steps are short anyway (measured on the bundled peat gait raised by 1e-8..1e-4 m, the
     columns' errors against rtol 1e-13 stayed at or below the columns integrated one by one).  A
     column that starts above the surface and not moving in is left out.  The columns share the
@@ -535,7 +535,8 @@ class StanceBatch:
         self.members, self._index, self._columns, self.ok = [], {}, {}, False
         try:
             deformation = [run.ssp.contact(z).deformation for run, z in zip(self.runners, Z0)]
-            self.members = [c for c, d in enumerate(deformation) if d[1] > 0.0 or d[3] > 0.0]  # in the ground, or moving in
+            # in the ground, or moving in
+            self.members = [c for c, d in enumerate(deformation) if d[1] > 0.0 or d[3] > 0.0]
             if len(self.members) < 2 or self.members[0] != 0:  # no batch without the base column (the first)
                 return
             self._index = {c: k for k, c in enumerate(self.members)}

@@ -389,9 +389,10 @@ class CompliantStanceBatch:
 
     The state is column-major, ``y = [y_0, y_1, ...]`` with ``y_c = z_c`` (6) or, with the
     variational equations, ``[z_c, Phi_c]`` (6 + 36, Phi row-major): the system's Jacobian is block
-    diagonal, banded with half-bandwidth ``band`` (5; 30 with Phi, whose block ``kron(df/dz, I)`` couples
-    entries 6 apart: :meth:`banded_jacobian`, LSODA's ``lband``/``uband``).  Every column needs its posture table (the phases' ``posture``); a phase
-    outside the tables' common domain takes that column's exact map, as in :meth:`PostureTable.terms`."""
+    diagonal, banded with half-bandwidth ``band`` (5; 30 with Phi, whose block ``kron(df/dz, I)``
+    couples entries 6 apart: :meth:`banded_jacobian`, LSODA's ``lband``/``uband``).  Every column
+    needs its posture table (the phases' ``posture``); a phase outside the tables' common domain
+    takes that column's exact map, as in :meth:`PostureTable.terms`."""
 
     def __init__(self, phases, variational: bool):
         self.phases = list(phases)

@@ -69,15 +69,15 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     from hzd_pin.optimization import GaitProblem, decision_vector_from_gait
 
     rows = []
-    for kind, ground, batch in (("rigid", "rigid", False), ("compliant", "peat", False),
-                                ("compliant, SSP columns batched (--batch-columns)", "peat", True)):
+    for kind, ground, gait, batch in (("rigid", "rigid", "rigid_2.0", False), ("compliant", "peat", "compliant_2.0", False),
+                                      ("compliant, SSP columns batched (--batch-columns)", "peat", "compliant_2.0", True)):
         times = {}
         for workers in (1, jobs):
             # exact rows in every repeat (the secant rows would make every other repeat cheaper)
             problem = GaitProblem(robot, load_ground(ground), SPEED,
                                   OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers, floquet_row_refresh=1,
                                                       batch_columns=batch))
-            x = decision_vector_from_gait(problem, load_gait(GAITS / f"{ground.replace('peat', 'compliant')}_2.0.json"))
+            x = decision_vector_from_gait(problem, load_gait(GAITS / f"{gait}.json"))
             problem.evaluate(x)
             runs = []
             for _ in range(repeats):
