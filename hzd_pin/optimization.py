@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
+from threadpoolctl import threadpool_limits
 
 from .floquet import STABILITY_ROW_NAMES, STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
 from .gait_builder import phase_work
@@ -739,7 +740,10 @@ class GaitProblem:
             global _FORK_TASK
             _FORK_TASK = (self, x, base, variational, plan)  # inherited by the forked children
             try:
-                with multiprocessing.get_context("fork").Pool(workers - 1) as pool:
+                # one BLAS thread per process while they share the columns (the children inherit
+                # the limit): OpenBLAS's own threads on top of the processes oversubscribe the cores
+                with threadpool_limits(limits=1, user_api="blas"), \
+                        multiprocessing.get_context("fork").Pool(workers - 1) as pool:
                     pending = pool.map_async(_columns_in_fork, shares[1:])
                     columns = self._columns(x, base, shares[0], variational, plan)
                     for part in pending.get():
