@@ -24,8 +24,9 @@ times both.
 
 ``--jobs N`` runs every optimization with N processes sharing each Jacobian (``hzd-pin optimize
 --jobs``; default 1).  ``--jacobian`` first prints the per-Jacobian table: one finite-difference
-Jacobian at the bundled 2.0 m/s gait of each ground (with the Floquet row), 1 process vs N,
-median of the repeats, and the speed-up measured in the same run.
+Jacobian at the bundled 2.0 m/s gait of each ground (with the Floquet row), 1 process vs N vs N
+with OpenBLAS's threads not limited to one per process (the code before session 15), the three
+interleaved repeat by repeat; medians of the repeats and the ratios measured in the same run.
 
 Prints one row per case: median / min / max wall time over the repeats, whether every repeat
 converged, CoT, max |Lambda| and iterations of the last repeat, and the target.  Wall times are
@@ -65,28 +66,43 @@ def _neighbour(robot, jobs: int = 1) -> object:
 
 
 def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
-    """Median wall time of one Jacobian with 1 and with ``jobs`` processes, per ground."""
+    """Median wall time of one Jacobian per ground: 1 process, ``jobs`` processes, and ``jobs``
+    processes with OpenBLAS's own threads left on in each (the limit of
+    ``GaitProblem.jacobians`` patched out: the baseline before it).  The configurations are
+    interleaved repeat by repeat, so that a noisy machine's drifts hit all of them alike."""
+    import contextlib
+
+    from hzd_pin import optimization
     from hzd_pin.optimization import GaitProblem, decision_vector_from_gait
 
+    limited = optimization.threadpool_limits
+    configs = (("serial", 1, limited), ("shared", jobs, limited),
+               ("shared_unlimited", jobs, lambda **kwargs: contextlib.nullcontext()))
     rows = []
     for kind, ground, gait, batch in (("rigid", "rigid", "rigid_2.0", False), ("compliant", "peat", "compliant_2.0", False),
                                       ("compliant, SSP columns batched (--batch-columns)", "peat", "compliant_2.0", True)):
-        times = {}
-        for workers in (1, jobs):
+        problems = {}
+        for name, workers, _ in configs:
             # exact rows in every repeat (the secant rows would make every other repeat cheaper)
-            problem = GaitProblem(robot, load_ground(ground), SPEED,
-                                  OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers, floquet_row_refresh=1,
-                                                      batch_columns=batch))
-            x = decision_vector_from_gait(problem, load_gait(GAITS / f"{gait}.json"))
-            problem.evaluate(x)
-            runs = []
+            problems[name] = GaitProblem(robot, load_ground(ground), SPEED,
+                                         OptimizationOptions(max_floquet=BOUND, jacobian_workers=workers,
+                                                             floquet_row_refresh=1, batch_columns=batch))
+        x = decision_vector_from_gait(problems["serial"], load_gait(GAITS / f"{gait}.json"))
+        runs = {name: [] for name, _, _ in configs}
+        try:
             for _ in range(repeats):
-                t0 = time.perf_counter()
-                problem.jacobians(x)
-                runs.append(time.perf_counter() - t0)
-            times[workers] = statistics.median(runs)
-        rows.append({"ground": kind, "serial_s": times[1], "shared_s": times[jobs], "jobs": jobs,
-                     "speedup": times[1] / times[jobs]})
+                for name, _, limit in configs:
+                    optimization.threadpool_limits = limit
+                    problems[name].evaluate(x)
+                    t0 = time.perf_counter()
+                    problems[name].jacobians(x)
+                    runs[name].append(time.perf_counter() - t0)
+        finally:
+            optimization.threadpool_limits = limited
+        times = {name: statistics.median(r) for name, r in runs.items()}
+        rows.append({"ground": kind, "serial_s": times["serial"], "shared_s": times["shared"],
+                     "shared_unlimited_s": times["shared_unlimited"], "jobs": jobs,
+                     "speedup": times["serial"] / times["shared"]})
     return rows
 
 
@@ -130,10 +146,12 @@ def main(argv=None) -> int:
     if args.jacobian:
         jobs = max(args.jobs, 2)
         print(f"one finite-difference Jacobian (bundled 2.0 m/s gait, with the Floquet row), median of {args.repeats}")
-        print(f"| ground | 1 process s | {jobs} processes s | speed-up |")
-        print("|---|---|---|---|")
+        print(f"| ground | 1 process s | {jobs} processes s | speed-up | {jobs} processes, BLAS threads "
+              f"not limited (before) s | gain of the limit |")
+        print("|---|---|---|---|---|---|")
         for r in jacobian_table(robot, jobs, args.repeats):
-            print(f"| {r['ground']} | {r['serial_s']:.2f} | {r['shared_s']:.2f} | {r['speedup']:.2f} |", flush=True)
+            print(f"| {r['ground']} | {r['serial_s']:.2f} | {r['shared_s']:.2f} | {r['speedup']:.2f} | "
+                  f"{r['shared_unlimited_s']:.2f} | {r['shared_unlimited_s'] / r['shared_s']:.2f} |", flush=True)
     init = _neighbour(robot, args.jobs) if "compliant_warm" in cases else None
     rows = []
     for case in cases:
