@@ -207,7 +207,7 @@ class OptimizationOptions:
     # by Broyden's secant update of the last rows in between (GaitProblem._secant_row), seeded only
     # by the previous Jacobian's rows when those were inside the bound too, and only across steps of
     # at least SECANT_MIN_STEP; outside the bound always exact; 1 (default): always exact.
-    # Measured, peat 2 m/s, --jobs 2 (session 12), against 1: warm start 2.0 -> 2.1 m/s 41.3 s, CoT
+    # Measured, peat 2 m/s, --jobs 2 (session 12), against 1: warm start 2.1 -> 2.0 m/s 41.3 s, CoT
     # 0.1751, 18 iterations; with 2 (this rule) 36.5 s, CoT 0.1762, 23 iterations (medians of 3); with
     # 2 before the seed / step rules 31.6 s, 0.1751, 18 -- but its 32-point sweep took 1553 s against
     # 1563 s (each point's SLSQP path moved: no net gain), and its cold start 310 s / CoT 0.1803
@@ -218,7 +218,7 @@ class OptimizationOptions:
     # together, one LSODA call on all of them (GaitProblem._batch_plan, _batched_columns); False
     # (default): one per column.  Measured (session 13, peat, a machine ~2x slower than session 12's):
     # one Jacobian 5.17 -> 3.71 s serial, 4.24 -> 3.47 s on 2 processes, its columns more accurate --
-    # but the optimizer's path moves with them: warm start 2.0 -> 2.1 m/s 70.0 -> 135.2 s (18 -> 29
+    # but the optimizer's path moves with them: warm start 2.1 -> 2.0 m/s 70.0 -> 135.2 s (18 -> 29
     # iterations, CoT 0.1750 -> 0.1738), the peat chain 2.0..2.3 m/s 584 -> 708 s of work (91 -> 126
     # iterations, 13 % less per iteration; CoT +0.2 % at 2.1, -0.6 % at 2.2, -3.2 % at 2.3 m/s).
     # Slower where the time targets are measured: not the default
