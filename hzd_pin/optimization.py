@@ -441,6 +441,7 @@ class GaitProblem:
             return self._cache[key]
         self.evaluations += 1
         L = self.layout
+        own = segments is None and run is None  # only what evaluate() itself integrates is cached
         try:
             run = self.runner(x) if run is None else run
         except ValueError as exc:
@@ -452,7 +453,7 @@ class GaitProblem:
             seg_s, seg_f = segments(run)
         out = self._assemble(run, x, seg_s, seg_f)
         out["segments"] = (seg_s, seg_f)
-        if segments is None and run is None:  # only what evaluate() itself integrated
+        if own:
             self._cache = {key: out}
         return out
 

@@ -283,6 +283,25 @@ def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
     assert abs(forward - backward) <= 0.02 * max(abs(forward), abs(backward)) + 0.01, (forward, backward)
 
 
+def test_evaluation_is_cached_by_x_only_when_evaluate_integrated_it(robot):
+    """The optimizer asks for the CoT, the equalities and the inequalities of one point separately
+    (and its callback once more): the second evaluate(x) is the cached one (no integration), a new x
+    replaces it, and what a caller's own runner or segments made is not cached."""
+    prob = GaitProblem(robot, load_ground("rigid"), 2.0)
+    x0 = initial_decision_vector(prob)
+    first = prob.evaluate(x0)
+    before = prob.evaluations
+    assert prob.evaluate(x0.copy()) is first and prob.evaluations == before
+    prob.evaluate(x0 + 1e-3)
+    assert prob.evaluations == before + 1
+    again = prob.evaluate(x0)  # the one-entry cache held the other point
+    assert prob.evaluations == before + 2 and np.array_equal(again["eq"], first["eq"])
+    x1 = x0 + 2e-3
+    prob.evaluate(x1, run=prob.runner(x1))  # a caller's runner: not cached
+    prob.evaluate(x1)
+    assert prob.evaluations == before + 4
+
+
 def test_jacobian_from_the_callers_base_evaluation_is_the_same(robot):
     """jacobians(x, base=evaluate(x)) skips the base re-evaluation (the one-entry cache may hold
     another point) and changes nothing."""
