@@ -69,7 +69,8 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
     """Median wall time of one Jacobian per ground: 1 process, ``jobs`` processes, and ``jobs``
     processes with OpenBLAS's own threads left on in each (the limit of
     ``GaitProblem.jacobians`` patched out: the baseline before it).  The configurations are
-    interleaved repeat by repeat, so that a noisy machine's drifts hit all of them alike."""
+    interleaved repeat by repeat in a rotating order, so that a noisy machine's drifts hit all of them
+    alike."""
     import contextlib
 
     from hzd_pin import optimization
@@ -90,8 +91,8 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
         x = decision_vector_from_gait(problems["serial"], load_gait(GAITS / f"{gait}.json"))
         runs = {name: [] for name, _, _ in configs}
         try:
-            for _ in range(repeats):
-                for name, _, limit in configs:
+            for k in range(repeats):
+                for name, _, limit in configs[k % 3:] + configs[:k % 3]:  # the order rotates
                     optimization.threadpool_limits = limit
                     problems[name].evaluate(x)
                     t0 = time.perf_counter()
@@ -102,7 +103,8 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
         times = {name: statistics.median(r) for name, r in runs.items()}
         rows.append({"ground": kind, "serial_s": times["serial"], "shared_s": times["shared"],
                      "shared_unlimited_s": times["shared_unlimited"], "jobs": jobs,
-                     "speedup": times["serial"] / times["shared"]})
+                     "speedup": times["serial"] / times["shared"],
+                     "limit_gain": times["shared_unlimited"] / times["shared"]})
     return rows
 
 
@@ -151,7 +153,7 @@ def main(argv=None) -> int:
         print("|---|---|---|---|---|---|")
         for r in jacobian_table(robot, jobs, args.repeats):
             print(f"| {r['ground']} | {r['serial_s']:.2f} | {r['shared_s']:.2f} | {r['speedup']:.2f} | "
-                  f"{r['shared_unlimited_s']:.2f} | {r['shared_unlimited_s'] / r['shared_s']:.2f} |", flush=True)
+                  f"{r['shared_unlimited_s']:.2f} | {r['limit_gain']:.2f} |", flush=True)
     init = _neighbour(robot, args.jobs) if "compliant_warm" in cases else None
     rows = []
     for case in cases:
