@@ -92,7 +92,7 @@ def jacobian_table(robot, jobs: int, repeats: int) -> list[dict]:
         runs = {name: [] for name, _, _ in configs}
         try:
             for k in range(repeats):
-                for name, _, limit in configs[k % 3:] + configs[:k % 3]:  # the order rotates
+                for name, _, limit in configs[k % len(configs):] + configs[:k % len(configs)]:  # the order rotates
                     optimization.threadpool_limits = limit
                     problems[name].evaluate(x)
                     t0 = time.perf_counter()

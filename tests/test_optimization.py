@@ -286,7 +286,7 @@ def test_floquet_constraint_is_smooth_at_the_contact_ends(robot, which):
 def test_evaluation_is_cached_by_x_only_when_evaluate_integrated_it(robot):
     """The optimizer asks for the CoT, the equalities and the inequalities of one point separately
     (and its callback once more): the second evaluate(x) is the cached one (no integration), a new x
-    replaces it, and what a caller's own runner or segments made is not cached."""
+    replaces it, and what a caller's own runner made is not cached."""
     prob = GaitProblem(robot, load_ground("rigid"), 2.0)
     x0 = initial_decision_vector(prob)
     first = prob.evaluate(x0)
