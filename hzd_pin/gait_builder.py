@@ -9,6 +9,8 @@ parameters that rebuild the controller, Floquet multipliers, solver record).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import __version__
@@ -30,10 +32,19 @@ Z_FLIGHT_COORDINATES = ["x_CM [m]", "z_CM [m]", "theta_HAT [rad]", "xdot_CM [m/s
                         "sigma_CM [kg m^2/s]"]
 
 
+@functools.lru_cache(maxsize=8)
+def _leggauss(points: int):
+    """numpy's Gauss-Legendre nodes and weights on [-1, 1], once per order (1.5 % of a rigid
+    Jacobian was numpy recomputing them for every segment)."""
+    nodes, weights = np.polynomial.legendre.leggauss(points)
+    nodes.flags.writeable = weights.flags.writeable = False
+    return nodes, weights
+
+
 def gauss_legendre_nodes(duration: float, panels: int = QUADRATURE_PANELS, points: int = QUADRATURE_ORDER):
     """Nodes and weights of composite Gauss-Legendre quadrature on ``[0, duration]``:
     ``panels`` equal panels of ``points`` nodes each; ``(times, weights)``, both flat."""
-    nodes, weights = np.polynomial.legendre.leggauss(points)
+    nodes, weights = _leggauss(points)
     edges = np.linspace(0.0, duration, panels + 1)
     half = 0.5 * np.diff(edges)
     times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()

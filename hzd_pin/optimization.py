@@ -44,6 +44,8 @@ import dataclasses
 import multiprocessing
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -744,14 +746,18 @@ class GaitProblem:
                 # one BLAS thread per process while they share the columns (the children inherit
                 # the limit): OpenBLAS's own threads on top of the processes oversubscribe the cores
                 with threadpool_limits(limits=1, user_api="blas"), \
-                        multiprocessing.get_context("fork").Pool(workers - 1) as pool:
-                    pending = pool.map_async(_columns_in_fork, shares[1:])
+                        ProcessPoolExecutor(workers - 1, mp_context=multiprocessing.get_context("fork")) as pool:
+                    pending = [pool.submit(_columns_in_fork, share) for share in shares[1:]]
                     columns = self._columns(x, base, shares[0], variational, plan)
-                    for part in pending.get():
-                        columns.update(part)
+                    for share, part in zip(shares[1:], pending):
+                        try:
+                            columns.update(part.result())
+                            self.evaluations += len(share)
+                        except BrokenProcessPool:
+                            # a child died (the OOM killer, a signal): its share here, the same columns
+                            columns.update(self._columns(x, base, share, variational, plan))
             finally:
                 _FORK_TASK = None
-            self.evaluations += n - len(shares[0])
         g = np.array([columns[i][0] for i in range(n)])
         Je = np.column_stack([columns[i][1] for i in range(n)])
         Ji = np.column_stack([columns[i][2] for i in range(n)])

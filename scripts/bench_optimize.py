@@ -2,7 +2,7 @@
 """Benchmark of the gait optimization (issue 4): cold- and warm-start times to a converged gait.
 
     python scripts/bench_optimize.py [--repeats 3] [--cases rigid_cold,compliant_cold,compliant_warm]
-                                     [--json out.json]
+                                     [--json out.json]   (JSON: {"jacobian": [...], "optimization": [...]})
 
 Cases, each at 2.0 m/s with max |Lambda| <= 1.0, exactly the pipeline of ``hzd-pin optimize``:
 
@@ -145,13 +145,15 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"unknown case(s) {', '.join(sorted(unknown))}; valid: {', '.join(TARGETS)}")
     robot = FiveLinkRobot()
+    jacobian_rows = []
     if args.jacobian:
         jobs = max(args.jobs, 2)
         print(f"one finite-difference Jacobian (bundled 2.0 m/s gait, with the Floquet row), median of {args.repeats}")
         print(f"| ground | 1 process s | {jobs} processes s | speed-up | {jobs} processes, BLAS threads "
               f"not limited (before) s | gain of the limit |")
         print("|---|---|---|---|---|---|")
-        for r in jacobian_table(robot, jobs, args.repeats):
+        jacobian_rows = jacobian_table(robot, jobs, args.repeats)
+        for r in jacobian_rows:
             print(f"| {r['ground']} | {r['serial_s']:.2f} | {r['shared_s']:.2f} | {r['speedup']:.2f} | "
                   f"{r['shared_unlimited_s']:.2f} | {r['limit_gain']:.2f} |", flush=True)
     init = _neighbour(robot, args.jobs) if "compliant_warm" in cases else None
@@ -161,15 +163,17 @@ def main(argv=None) -> int:
         for k in range(args.repeats):
             runs.append(run_case(robot, case, init if case == "compliant_warm" else None, args.jobs,
                                  args.floquet_row_refresh, {"batch_columns": True} if args.batch_columns else None))
-            print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}",
-                  file=sys.stderr, flush=True)
+            print(f"  {case} repeat {k + 1}: {runs[-1]['wall_time_s']:.1f} s, converged {runs[-1]['success']}, "
+                  f"CoT {runs[-1]['cot']:.4f}, {runs[-1]['iterations']} iterations", file=sys.stderr, flush=True)
         times = [r["wall_time_s"] for r in runs]
         rows.append({"case": case, "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
-                     "all_converged": all(r["success"] for r in runs), "target_s": TARGETS[case], **runs[-1]})
+                     "all_converged": all(r["success"] for r in runs), "target_s": TARGETS[case], **runs[-1],
+                     "runs": runs})
     from hzd_pin.optimization import FLOQUET_LAZY_MARGIN
 
     print(f"gait optimization at {SPEED} m/s, max |Lambda| <= {BOUND}, median of {args.repeats}, "
           f"FLOQUET_LAZY_MARGIN {FLOQUET_LAZY_MARGIN}")
+    print("(CoT, max abs Lambda and iterations of the last repeat; every repeat's on stderr and in --json)")
     print("| case | median s | min s | max s | converged | CoT | max abs Lambda | iterations | target s | median / target |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -177,7 +181,7 @@ def main(argv=None) -> int:
               f"{'yes' if r['all_converged'] else 'NO'} | {r['cot']:.4f} | {r['max_abs']:.4f} | {r['iterations']} | "
               f"{r['target_s']:.0f} | {r['median_s'] / r['target_s']:.2f} |")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+        Path(args.json).write_text(json.dumps({"jacobian": jacobian_rows, "optimization": rows}, indent=2))
     return 0
 
 

@@ -179,6 +179,28 @@ def test_jacobian_shared_between_processes_is_identical(robot):
         assert shared.evaluations == serial.evaluations
 
 
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
+def test_jacobian_survives_a_child_that_dies(robot, monkeypatch):
+    """A forked child killed while it computes its share of the columns (the OOM killer, a signal)
+    does not hang or fail the Jacobian: the parent computes that share itself, with the same result."""
+    import os
+
+    serial = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(max_floquet=1.0))
+    shared = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(max_floquet=1.0, jacobian_workers=3))
+    parent, columns = os.getpid(), GaitProblem._columns
+
+    def dies_in_a_child(self, *args, **kwargs):
+        if os.getpid() != parent:
+            os._exit(9)
+        return columns(self, *args, **kwargs)
+
+    monkeypatch.setattr(GaitProblem, "_columns", dies_in_a_child)
+    x0 = initial_decision_vector(serial)
+    for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
+        assert np.array_equal(a, b)
+    assert shared.evaluations == serial.evaluations
+
+
 @pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
 def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monkeypatch):
     """The optimizer's flight segment (FlightArc) against solve_ivp of the same flight: every
