@@ -43,9 +43,8 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import pickle
 import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -745,17 +744,17 @@ class GaitProblem:
             try:
                 # one BLAS thread per process while they share the columns (the children inherit
                 # the limit): OpenBLAS's own threads on top of the processes oversubscribe the cores
-                with threadpool_limits(limits=1, user_api="blas"), \
-                        ProcessPoolExecutor(workers - 1, mp_context=multiprocessing.get_context("fork")) as pool:
-                    pending = [pool.submit(_columns_in_fork, share) for share in shares[1:]]
+                with threadpool_limits(limits=1, user_api="blas"):
+                    children = [_fork_columns(share) for share in shares[1:]]
                     columns = self._columns(x, base, shares[0], variational, plan)
-                    for share, part in zip(shares[1:], pending):
-                        try:
-                            columns.update(part.result())
+                    for share, (child, pipe) in zip(shares[1:], children):
+                        part = _received(child, pipe)
+                        if part is None:
+                            # the child died (the OOM killer, a signal): its share here, the same columns
+                            part = self._columns(x, base, share, variational, plan)
+                        else:
                             self.evaluations += len(share)
-                        except BrokenProcessPool:
-                            # a child died (the OOM killer, a signal): its share here, the same columns
-                            columns.update(self._columns(x, base, share, variational, plan))
+                        columns.update(part)
             finally:
                 _FORK_TASK = None
         g = np.array([columns[i][0] for i in range(n)])
@@ -889,10 +888,36 @@ def available_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def _columns_in_fork(indices) -> dict:
-    """A forked child's share of :meth:`GaitProblem.jacobians` (the problem is inherited, not pickled)."""
+def _columns_in_fork(indices, pipe) -> None:
+    """A forked child's share of :meth:`GaitProblem.jacobians` (the problem is inherited, not
+    pickled), sent back through ``pipe``."""
     problem, x, base, variational, plan = _FORK_TASK
-    return problem._columns(x, base, indices, variational, plan)
+    pipe.send(problem._columns(x, base, indices, variational, plan))
+    pipe.close()
+
+
+def _fork_columns(indices):
+    """``(process, receiving end)`` of a forked child computing the columns ``indices``.  Plain
+    processes and pipes rather than a pool: a ``multiprocessing.Pool`` waits forever for a child
+    that died, and ``concurrent.futures``, which notices, cost ~0.1 s more per Jacobian
+    (measured on peat, 2 processes, 4 alternated pairs beside another job: medians 1.45 vs 1.35 s)."""
+    context = multiprocessing.get_context("fork")
+    receive, send = context.Pipe(duplex=False)
+    child = context.Process(target=_columns_in_fork, args=(indices, send), daemon=True)
+    child.start()
+    send.close()  # the child's copy is the only writer left: its death ends the pipe
+    return child, receive
+
+
+def _received(child, pipe):
+    """The columns a forked child sent, or None if it died first (the pipe ends without them)."""
+    try:
+        return pipe.recv()
+    except (EOFError, OSError, pickle.UnpicklingError):
+        return None
+    finally:
+        pipe.close()
+        child.join()
 
 
 @dataclass
