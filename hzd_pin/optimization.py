@@ -741,11 +741,13 @@ class GaitProblem:
             shares = [order[k::workers] for k in range(workers)]
             global _FORK_TASK
             _FORK_TASK = (self, x, base, variational, plan)  # inherited by the forked children
+            children = []
             try:
                 # one BLAS thread per process while they share the columns (the children inherit
                 # the limit): OpenBLAS's own threads on top of the processes oversubscribe the cores
                 with threadpool_limits(limits=1, user_api="blas"):
-                    children = [_fork_columns(share) for share in shares[1:]]
+                    for share in shares[1:]:
+                        children.append(_fork_columns(share))
                     columns = self._columns(x, base, shares[0], variational, plan)
                     for share, (child, pipe) in zip(shares[1:], children):
                         part = _received(child, pipe)
@@ -757,6 +759,11 @@ class GaitProblem:
                         columns.update(part)
             finally:
                 _FORK_TASK = None
+                for child, pipe in children:  # after an exception here (e.g. Ctrl-C): no child outlives it
+                    pipe.close()
+                    if child.is_alive():
+                        child.kill()
+                    child.join()
         g = np.array([columns[i][0] for i in range(n)])
         Je = np.column_stack([columns[i][1] for i in range(n)])
         Ji = np.column_stack([columns[i][2] for i in range(n)])

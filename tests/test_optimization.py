@@ -201,6 +201,33 @@ def test_jacobian_survives_a_child_that_dies(robot, monkeypatch):
     assert shared.evaluations == serial.evaluations
 
 
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
+def test_jacobian_leaves_no_child_behind_when_the_parent_fails(robot, monkeypatch):
+    """An exception in the parent while children compute their shares (Ctrl-C, a bug) reaches the
+    caller at once, and the children are gone: none is left computing or blocked on its pipe."""
+    import multiprocessing
+    import os
+    import time
+
+    shared = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(max_floquet=1.0, jacobian_workers=3))
+    x0 = initial_decision_vector(shared)
+    shared.evaluate(x0)
+    parent = os.getpid()
+
+    def fails_in_the_parent(self, *args, **kwargs):
+        if os.getpid() != parent:
+            time.sleep(60)  # a child still busy
+            os._exit(0)
+        raise RuntimeError("parent failed")
+
+    monkeypatch.setattr(GaitProblem, "_columns", fails_in_the_parent)
+    t0 = time.perf_counter()
+    with pytest.raises(RuntimeError, match="parent failed"):
+        shared.jacobians(x0)
+    assert time.perf_counter() - t0 < 30.0
+    assert multiprocessing.active_children() == []
+
+
 @pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
 def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monkeypatch):
     """The optimizer's flight segment (FlightArc) against solve_ivp of the same flight: every
