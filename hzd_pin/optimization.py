@@ -44,6 +44,7 @@ import dataclasses
 import multiprocessing
 import os
 import pickle
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -898,6 +899,7 @@ def available_cores() -> int:
 def _columns_in_fork(indices, pipe) -> None:
     """A forked child's share of :meth:`GaitProblem.jacobians` (the problem is inherited, not
     pickled), sent back through ``pipe``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it ends the children (jacobians)
     problem, x, base, variational, plan = _FORK_TASK
     pipe.send(problem._columns(x, base, indices, variational, plan))
     pipe.close()
