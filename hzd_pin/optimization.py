@@ -46,6 +46,7 @@ import os
 import pickle
 import signal
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -750,21 +751,28 @@ class GaitProblem:
                     for share in shares[1:]:
                         children.append(_fork_columns(share))
                     columns = self._columns(x, base, shares[0], variational, plan)
-                    for share, (child, pipe) in zip(shares[1:], children):
-                        part = _received(child, pipe)
+                    for share, forked in zip(shares[1:], children):
+                        part = _received(*forked) if forked is not None else None
                         if part is None:
-                            # the child died (the OOM killer, a signal): its share here, the same columns
+                            # no fork, or the child ended without its columns (the OOM killer, a signal,
+                            # an exception: multiprocessing printed its traceback): its share here
+                            warnings.warn("a --jobs process ended without its Jacobian columns "
+                                          f"(exit code {forked[0].exitcode if forked else 'no fork'}); "
+                                          "computed in the main process", RuntimeWarning, stacklevel=2)
                             part = self._columns(x, base, share, variational, plan)
                         else:
-                            self.evaluations += len(share)
+                            part, evaluations = part
+                            self.evaluations += evaluations
                         columns.update(part)
             finally:
                 _FORK_TASK = None
-                for child, pipe in children:  # after an exception here (e.g. Ctrl-C): no child outlives it
-                    pipe.close()
-                    if child.is_alive():
-                        child.kill()
-                    child.join()
+                for forked in children:  # after an exception here (e.g. Ctrl-C): no child outlives it
+                    if forked is not None:
+                        child, pipe = forked
+                        pipe.close()
+                        if child.is_alive():
+                            child.kill()
+                        child.join()
         g = np.array([columns[i][0] for i in range(n)])
         Je = np.column_stack([columns[i][1] for i in range(n)])
         Ji = np.column_stack([columns[i][2] for i in range(n)])
@@ -901,32 +909,42 @@ def _columns_in_fork(indices, pipe) -> None:
     pickled), sent back through ``pipe``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it ends the children (jacobians)
     problem, x, base, variational, plan = _FORK_TASK
-    pipe.send(problem._columns(x, base, indices, variational, plan))
+    before = problem.evaluations
+    columns = problem._columns(x, base, indices, variational, plan)
+    pipe.send((columns, problem.evaluations - before))
     pipe.close()
 
 
 def _fork_columns(indices):
-    """``(process, receiving end)`` of a forked child computing the columns ``indices``.  Plain
+    """``(process, receiving end)`` of a forked child computing the columns ``indices`` (None where
+    the fork fails: the OS out of processes or memory; the parent then computes them).  Plain
     processes and pipes rather than a pool: a ``multiprocessing.Pool`` waits forever for a child
     that died, and ``concurrent.futures``, which notices, cost ~0.1 s more per Jacobian
     (measured on peat, 2 processes, 4 alternated pairs beside another job: medians 1.45 vs 1.35 s)."""
     context = multiprocessing.get_context("fork")
     receive, send = context.Pipe(duplex=False)
     child = context.Process(target=_columns_in_fork, args=(indices, send), daemon=True)
-    child.start()
-    send.close()  # the child's copy is the only writer left: its death ends the pipe
+    try:
+        child.start()
+    except OSError:
+        receive.close()
+        return None
+    finally:
+        send.close()  # the child's copy is the only writer left: its death ends the pipe
     return child, receive
 
 
 def _received(child, pipe):
-    """The columns a forked child sent, or None if it died first (the pipe ends without them)."""
+    """``(columns, evaluations)`` a forked child sent, or None if it ended first (the pipe ends
+    without them).  An exception while waiting (Ctrl-C) leaves the child to the caller, which
+    kills it: joining here would wait for its whole share."""
     try:
-        return pipe.recv()
+        part = pipe.recv()
     except (EOFError, OSError, pickle.UnpicklingError):
-        return None
-    finally:
-        pipe.close()
-        child.join()
+        part = None
+    pipe.close()
+    child.join()
+    return part
 
 
 @dataclass

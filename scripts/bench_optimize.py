@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cases", default=",".join(TARGETS))
-    parser.add_argument("--json", default=None, help="also write the rows as JSON")
+    parser.add_argument("--json", default=None, help='also write {"jacobian": [...], "optimization": [...]} as JSON (each case with its "runs")')
     parser.add_argument("--jobs", type=int, default=1, help="processes sharing each Jacobian (default 1)")
     parser.add_argument("--jacobian", action="store_true", help="first the per-Jacobian table (1 vs --jobs)")
     parser.add_argument("--floquet-row-refresh", type=int, default=None,

@@ -176,29 +176,48 @@ def test_jacobian_shared_between_processes_is_identical(robot):
         x0 = initial_decision_vector(serial)
         for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
             assert np.array_equal(a, b)
-        assert shared.evaluations == serial.evaluations
+        # each process differences its batched columns against the batch's base column, evaluated
+        # once per process: the two children count one evaluation each on top of the serial ones
+        assert shared.evaluations == serial.evaluations + (2 if batch else 0)
 
 
 @pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
 def test_jacobian_survives_a_child_that_dies(robot, monkeypatch):
     """A forked child killed while it computes its share of the columns (the OOM killer, a signal)
     does not hang or fail the Jacobian: the parent computes that share itself, with the same result."""
+    import faulthandler
+    import multiprocessing
     import os
+
+    from hzd_pin import optimization
 
     serial = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(max_floquet=1.0))
     shared = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(max_floquet=1.0, jacobian_workers=3))
-    parent, columns = os.getpid(), GaitProblem._columns
+    parent, columns, fork = os.getpid(), GaitProblem._columns, optimization._fork_columns
+    forks = []
 
     def dies_in_a_child(self, *args, **kwargs):
         if os.getpid() != parent:
             os._exit(9)
         return columns(self, *args, **kwargs)
 
+    def counted_fork(indices):
+        forks.append(indices)
+        return fork(indices)
+
     monkeypatch.setattr(GaitProblem, "_columns", dies_in_a_child)
+    monkeypatch.setattr(optimization, "_fork_columns", counted_fork)
     x0 = initial_decision_vector(serial)
-    for a, b in zip(serial.jacobians(x0), shared.jacobians(x0)):
+    faulthandler.dump_traceback_later(300, exit=True)  # a wait for the dead children (the old Pool) ends the run
+    try:
+        with pytest.warns(RuntimeWarning, match="exit code 9"):
+            got = shared.jacobians(x0)
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+    for a, b in zip(serial.jacobians(x0), got):
         assert np.array_equal(a, b)
-    assert shared.evaluations == serial.evaluations
+    assert len(forks) == 2 and shared.evaluations == serial.evaluations
+    assert multiprocessing.active_children() == []
 
 
 @pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="needs fork")
