@@ -167,8 +167,7 @@ def main(argv=None) -> int:
                   f"CoT {runs[-1]['cot']:.4f}, {runs[-1]['iterations']} iterations", file=sys.stderr, flush=True)
         times = [r["wall_time_s"] for r in runs]
         rows.append({"case": case, "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
-                     "all_converged": all(r["success"] for r in runs), "target_s": TARGETS[case], **runs[-1],
-                     "runs": runs})
+                     "all_converged": all(r["success"] for r in runs), "target_s": TARGETS[case], "runs": runs})
     from hzd_pin.optimization import FLOQUET_LAZY_MARGIN
 
     print(f"gait optimization at {SPEED} m/s, max |Lambda| <= {BOUND}, median of {args.repeats}, "
@@ -177,8 +176,9 @@ def main(argv=None) -> int:
     print("| case | median s | min s | max s | converged | CoT | max abs Lambda | iterations | target s | median / target |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        last = r["runs"][-1]
         print(f"| {r['case']} | {r['median_s']:.1f} | {r['min_s']:.1f} | {r['max_s']:.1f} | "
-              f"{'yes' if r['all_converged'] else 'NO'} | {r['cot']:.4f} | {r['max_abs']:.4f} | {r['iterations']} | "
+              f"{'yes' if r['all_converged'] else 'NO'} | {last['cot']:.4f} | {last['max_abs']:.4f} | {last['iterations']} | "
               f"{r['target_s']:.0f} | {r['median_s'] / r['target_s']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps({"jacobian": jacobian_rows, "optimization": rows}, indent=2))
