@@ -1044,6 +1044,8 @@ def initial_decision_vector(problem: GaitProblem, guess=None) -> np.ndarray:
 
     reach.terminal, reach.direction = True, 1.0
     sol = run.integrate_phase(run.ssp, z_s, problem.options.step.t_max_ssp, run.ssp_method, False, events=[reach])
+    if sol.status == -1:
+        raise ValueError(f"the heuristic stance phase failed ({sol.message}); give an initial gait")
     if not len(sol.t_events[0]):
         raise ValueError("the heuristic stance phase does not reach its take-off position; give an initial gait")
     t_s = float(sol.t_events[0][0])

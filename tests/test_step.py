@@ -180,6 +180,22 @@ def test_failures_are_typed_results_not_exceptions(robot, guess):
     assert not res.success and res.status == "takeoff_at_touchdown"
 
 
+def test_an_integration_over_its_evaluation_budget_is_a_failed_step(robot, guess):
+    """StepOptions.max_rhs_evaluations: a phase integration that needs more right-hand sides is a
+    failed step naming the budget (no unbounded run, no exception); within the budget the step is
+    the unbudgeted one to the bit (counting changes nothing)."""
+    z0 = start_state(make_runner(robot, guess, "peat"), guess)
+    full = make_runner(robot, guess, "peat").step(z0, variational=True)
+    assert full.success and full.nfev > 200
+    res = make_runner(robot, guess, "peat", max_rhs_evaluations=200).step(z0, variational=True)
+    assert not res.success and res.status == "integration_failure"
+    assert "gave up after 200 right-hand-side evaluations" in res.message
+    within = make_runner(robot, guess, "peat", max_rhs_evaluations=full.nfev).step(z0, variational=True)
+    assert within.success and np.array_equal(within.z_next, full.z_next)
+    with pytest.raises(ValueError, match="max_rhs_evaluations"):
+        StepOptions(max_rhs_evaluations=0)
+
+
 def test_no_event_at_the_phase_start(stepped):
     """Both phases start on their guard surface's far side: no zero-length phase."""
     run, z0, res = stepped
