@@ -16,8 +16,10 @@ Data flow::
   starts at its point nearest to a seed gait (warm start from the seed) and walks outward,
   each point warm-started from its converged neighbour in the chain (continuation); with no
   converged neighbour it starts from the seed, and when that fails from a cold start.
-* The client (this process) keeps every chain's state, submits one point per chain at a
-  time, and writes each result as it arrives -- the gait file first, then the point record
+* The client (this process) keeps every chain's state, submits each point as soon as its warm
+  start is done (a chain's first point alone, then one point at a time on each of its two
+  branches, upward and downward from the first point: the downward one need not wait for the
+  upward one), and writes each result as it arrives -- the gait file first, then the point record
   (atomically, so a record means its gait exists), then the table.  Workers only compute,
   so a Dask cluster needs no shared file system.  Re-running the same study resumes: points
   with a record are skipped (failed ones too, with their reason; ``retry_failed`` re-runs
@@ -553,11 +555,23 @@ def _to_compute(record: dict | None, retry_failed: bool) -> bool:
 
 
 class _ChainWalk:
-    """The state of one chain: which point is next and where it warm-starts from."""
+    """The state of one chain in this run: which points are done, in flight or next, and where each
+    warm-starts from.  A chain is walked from its first point in two branches (upward, then downward
+    from the first point, :func:`study_chains`); once the first point is done the branches depend on
+    nothing but themselves, so both may be in flight at once, each one point at a time in its order."""
 
-    def __init__(self, chain: Chain, seed, done: dict, out: Path):
-        self.chain, self.seed, self.done, self.out = chain, seed, done, out
-        self.position = 0
+    def __init__(self, chain: Chain, seed, done: dict, out: Path, retry_failed: bool = False):
+        self.chain, self.seed, self.done, self.out, self.retry_failed = chain, seed, done, out, retry_failed
+        self.computed, self.flying = set(), set()  # positions (in chain.order) finished by / in flight in this run
+        # the branches: positions in walk order, each starting at a child of the first point
+        self.branches = []
+        for position in range(1, len(chain.order)):
+            if chain.parent[position] == 0:
+                self.branches.append([])
+            self.branches[-1].append(position)
+
+    def _point(self, position: int) -> Point:
+        return self.chain.points[self.chain.order[position]]
 
     def _gait_of(self, point: Point):
         record = self.done.get(point.key)
@@ -565,38 +579,60 @@ class _ChainWalk:
             return None
         return json.loads((self.out / record["gait_file"]).read_text(encoding="utf-8"))
 
-    def has_work(self, retry_failed: bool) -> bool:
-        """A point of this chain is in flight or still to compute."""
-        return any(_to_compute(self.done.get(self.chain.points[self.chain.order[position]].key), retry_failed)
-                   for position in range(self.position, len(self.chain.order)))
+    def _open(self, position: int) -> bool:
+        """The point at ``position`` is still to be computed by this run (it may be in flight)."""
+        return position not in self.computed and _to_compute(self.done.get(self._point(position).key),
+                                                             self.retry_failed)
 
-    def next_task(self, retry_failed: bool):
-        """``(point, starts)`` of the next point to compute, or None when the chain is done."""
-        c = self.chain
-        while self.position < len(c.order):
-            point = c.points[c.order[self.position]]
-            if _to_compute(self.done.get(point.key), retry_failed):
-                break
-            self.position += 1
-        else:
-            return None
-        starts, parent = [], c.parent[self.position]
-        while parent >= 0:  # the nearest converged point back along the walk
-            neighbour = c.points[c.order[parent]]
+    def has_work(self) -> bool:
+        """A point of this chain is in flight or still to compute."""
+        return any(self._open(position) for position in range(len(self.chain.order)))
+
+    def heads(self) -> int:
+        """How many of this chain's points could be in flight at once from now on: 1 while its first
+        point is open, then its branches with open points."""
+        if self._open(0):
+            return 1
+        return sum(any(self._open(position) for position in branch) for branch in self.branches)
+
+    def ready(self) -> list:
+        """``[(open points left on its branch, position)]`` of the points that can start now: the
+        first point, or once it is done the next open point of each branch with none in flight."""
+        if self._open(0):
+            return [] if 0 in self.flying else [(sum(map(self._open, range(len(self.chain.order)))), 0)]
+        out = []
+        for branch in self.branches:
+            left = [position for position in branch if self._open(position)]
+            if left and left[0] not in self.flying:
+                out.append((len(left), left[0]))
+        return out
+
+    def take(self, position: int):
+        """``(point, starts)`` of a ready point, now in flight."""
+        self.flying.add(position)
+        return self._point(position), self._starts(position)
+
+    def _starts(self, position: int) -> list:
+        """Warm starts of the point at ``position``: its nearest converged point back along the walk,
+        then the seed."""
+        starts, parent = [], self.chain.parent[position]
+        while parent >= 0:
+            neighbour = self._point(parent)
             gait = self._gait_of(neighbour)
             if gait is not None:
                 starts.append((f"warm from {neighbour.key}", gait))
                 break
-            parent = c.parent[parent]
+            parent = self.chain.parent[parent]
         if self.seed is not None:
             from .gait import gait_to_dict, load_gait
 
             starts.append((f"seed {Path(self.seed[0]).name}", gait_to_dict(load_gait(self.seed[0]))))
-        return point, starts
+        return starts
 
-    def finished(self, record: dict) -> None:
+    def finished(self, position: int, record: dict) -> None:
         self.done[record["key"]] = record
-        self.position += 1
+        self.computed.add(position)
+        self.flying.discard(position)
 
 
 def dominated_points(records) -> list[tuple[str, str]]:
@@ -676,7 +712,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     done = {r["key"]: r for r in load_table(out)}
     _check_finished(out, done, progress)
     order = [p.key for p in points]
-    walks = [_ChainWalk(c, _nearest_seed(seeds, c.points[c.order[0]]), done, out) for c in chains]
+    walks = [_ChainWalk(c, _nearest_seed(seeds, c.points[c.order[0]]), done, out, retry_failed) for c in chains]
     params_dict = asdict(params)
     finished = sum(not _to_compute(done.get(k), retry_failed) for k in order)
     bar = tqdm(total=len(points), initial=finished, desc="hzd-pin sweep", unit="point", disable=not progress,
@@ -697,7 +733,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
         from .optimization import available_cores
 
         cores = min(workers, available_cores())
-        _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, cores if own else 1)
+        _run_parallel(walks, params_dict, out, bar, order, executor, cores if own else 1, workers if own else None)
         if dominance:
             _dominance_pass(params, out, points, executor, progress, order)
     finally:
@@ -712,31 +748,36 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     return records
 
 
-def _finish(walk: _ChainWalk, point: Point, record: dict, out: Path, bar, order) -> None:
+def _finish(walk: _ChainWalk, position: int, point: Point, record: dict, out: Path, bar, order) -> None:
     record = _save_result(out, point, record)
-    walk.finished(record)
+    walk.finished(position, record)
     _write_table(out, list(walk.done.values()), order)
     bar.set_postfix_str(f"{point.key}: {record['status']}", refresh=False)
     bar.update(1)
 
 
-def _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, cores: int = 1) -> None:
+def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1, capacity: int | None = None) -> None:
+    """Compute the walks' points on ``executor``: each point once its warm start is done, at most
+    ``capacity`` at a time (None: every ready point, the executor queues them), the points with the
+    longest branch still ahead first (the critical path of the study)."""
     active = {}
 
-    def submit(walk):
-        task = walk.next_task(retry_failed)
-        if task is not None:
-            point, starts = task
-            live = sum(w.has_work(retry_failed) for w in walks)  # chains that still need a worker
-            jobs = max(1, cores // max(1, live))
-            active[executor.submit(solve_point, params_dict, asdict(point), starts, jobs)] = (walk, point)
+    def submit_ready():
+        # the local pool's cores beyond the points that can run at once go to their Jacobians
+        live = sum(w.heads() for w in walks)
+        jobs = max(1, cores // max(1, live))
+        ready = sorted((-left, k, position) for k, walk in enumerate(walks) for left, position in walk.ready())
+        for _, k, position in ready:
+            if capacity is not None and len(active) >= capacity:
+                break
+            point, starts = walks[k].take(position)
+            active[executor.submit(solve_point, params_dict, asdict(point), starts, jobs)] = (walks[k], position, point)
 
-    for walk in walks:
-        submit(walk)
+    submit_ready()
     while active:
         finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
         for future in finished:
-            walk, point = active.pop(future)
+            walk, position, point = active.pop(future)
             try:
                 record = future.result()
             except Exception as exc:  # noqa: BLE001 - solve_point returns failures: this is the executor's
@@ -744,8 +785,8 @@ def _run_parallel(walks, params_dict, out, bar, retry_failed, order, executor, c
                 raise StudyError(f"the workers failed while computing {point.key} ({type(exc).__name__}: "
                                  f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}); the finished "
                                  "points are kept: re-run the same command to resume") from None
-            _finish(walk, point, record, out, bar, order)
-            submit(walk)
+            _finish(walk, position, point, record, out, bar, order)
+        submit_ready()
 
 
 # ------------------------------------------------------------------------ Dask
