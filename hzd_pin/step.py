@@ -87,9 +87,12 @@ class StepOptions:
     max_penetration: float = 0.05  # m, ~6 x the nominal delta_max: the contact model is meaningless beyond
     min_com_height: float = 0.2  # m, CoM this low means the robot has collapsed
     phase_range: tuple = (-0.5, 1.5)  # extrapolation of the Bezier posture beyond this is not trusted
-    # right-hand-side evaluations of one phase integration before it is a failed step (see
-    # budgeted_solve_ivp); a normal one takes ~1.5e3 (the bundled peat gait's Jacobian: at most 1468)
-    max_rhs_evaluations: int = 100_000
+    # the work of one integration before it is a failed step (budgeted_solve_ivp): right-hand-side
+    # evaluations x the state's size.  2e7 is 476 000 evaluations of a 6-D phase with its fundamental
+    # matrix (42 values), 3.3e6 of a plain 6-D one, 13 600 of a 35-column StanceBatch (1470 values).
+    # Measured maxima (42 values): the bundled peat gait's Jacobian (rtol 1e-9) 1468, its check
+    # (rtol 1e-12) 2436, the check of the stiffness study's factor-16 gait 13 806; its batch 2136
+    evaluation_budget: int = 20_000_000
 
     def __post_init__(self):
         for name in ("ssp_method", "flight_method"):
@@ -97,30 +100,34 @@ class StepOptions:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: {', '.join(METHODS)}")
         if not (0 < self.rtol < 1 and self.atol > 0):
             raise ValueError("rtol must be in (0, 1) and atol > 0")
-        if not self.max_rhs_evaluations >= 1:
-            raise ValueError("max_rhs_evaluations must be >= 1")
+        if not self.evaluation_budget >= 1:
+            raise ValueError("evaluation_budget must be >= 1")
 
 
 class _BudgetExceeded(Exception):
     """Raised by a budgeted right-hand side; never leaves :func:`budgeted_solve_ivp`."""
 
 
-def budgeted_solve_ivp(fun, t_span, y0, max_evaluations: int, **kwargs):
-    """:func:`scipy.integrate.solve_ivp` that gives up after ``max_evaluations`` calls of ``fun``:
-    then a failed result (``status`` -1, ``success`` False, ``message`` saying so, no ``sol``, no
-    events) like the one solve_ivp returns when its step size underflows.
+def budgeted_solve_ivp(fun, t_span, y0, budget: int, **kwargs):
+    """:func:`scipy.integrate.solve_ivp` that gives up once ``fun`` was called more than
+    ``budget / len(y0)`` times (:attr:`StepOptions.evaluation_budget`): then a failed result
+    (``status`` -1, ``success`` False, ``message`` saying so, no ``sol``, no events) like the one
+    solve_ivp returns when its step size underflows.
 
-    solve_ivp has no step limit, and its dense output keeps every step: a trial point of an
-    optimization where the integrator creeps (a stiff stance on a stiffened ground) grew one
-    study worker to 24 GB in ~33 min until the system killed it (session 16, stiffness factor 32).
+    solve_ivp has no step limit, and its dense output keeps every step (its size grows as the
+    evaluations times the state's size, hence the budget's unit): a trial point of an optimization
+    where the stance integration creeps (stiffness factor 32: LSODA on a 0.02 s trial stance, 2 GB
+    after 15 min) grew one study worker to 24 GB in ~33 min until the system killed it (session 16).
     """
     from scipy.integrate._ivp.ivp import OdeResult
 
+    y0 = np.asarray(y0, dtype=float)
+    limit = max(1, int(budget) // max(1, y0.size))
     calls = [0]
 
     def counted(t, y):
         calls[0] += 1
-        if calls[0] > max_evaluations:
+        if calls[0] > limit:
             raise _BudgetExceeded
         return fun(t, y)
 
@@ -129,13 +136,12 @@ def budgeted_solve_ivp(fun, t_span, y0, max_evaluations: int, **kwargs):
     except _BudgetExceeded:
         events = kwargs.get("events")
         n_events = 0 if events is None else (len(events) if isinstance(events, (list, tuple)) else 1)
-        y0 = np.asarray(y0, dtype=float)
         return OdeResult(t=np.array([float(t_span[0])]), y=y0[:, None], sol=None,
                          t_events=None if events is None else [np.empty(0)] * n_events,
                          y_events=None if events is None else [np.empty((0, y0.size))] * n_events,
-                         nfev=max_evaluations, njev=0, nlu=0, status=-1, success=False,
-                         message=f"gave up after {max_evaluations} right-hand-side evaluations "
-                                 "(StepOptions.max_rhs_evaluations)")
+                         nfev=limit, njev=0, nlu=0, status=-1, success=False,
+                         message=f"gave up after {limit} right-hand-side evaluations of {y0.size} values "
+                                 "(StepOptions.evaluation_budget)")
 
 
 @dataclass
@@ -345,7 +351,7 @@ class HybridRunner:
         kwargs = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
         if first_step is not None:
             kwargs["first_step"] = first_step
-        return budgeted_solve_ivp(rhs, (0.0, t_max), y0, opts.max_rhs_evaluations, method=method, rtol=opts.rtol,
+        return budgeted_solve_ivp(rhs, (0.0, t_max), y0, opts.evaluation_budget, method=method, rtol=opts.rtol,
                                   atol=atol, dense_output=True, events=events, **kwargs)
 
     def step(self, z_ssp_plus, variational: bool = False) -> StepResult:
@@ -591,7 +597,7 @@ class StanceBatch:
 
             first_crossing.terminal, first_crossing.direction = True, -1.0
             sol = budgeted_solve_ivp(batch, (0.0, self.duration), batch.initial_state(Z0[self.members]),
-                                     opts.max_rhs_evaluations, method="LSODA", rtol=opts.rtol, atol=atol,
+                                     opts.evaluation_budget, method="LSODA", rtol=opts.rtol, atol=atol,
                                      dense_output=True, events=first_crossing, jac=batch.banded_jacobian,
                                      lband=batch.band, uband=batch.band)
         except ERRORS_AS_FAILURES:

@@ -12,8 +12,8 @@ Data flow::
   scaled, :func:`hzd_pin.ground.scale_stiffness`), a Floquet bound and a speed.
 * A **series** is the points that differ only in the continuation variable (``speed`` for
   the speed sweeps, ``stiffness`` for the stiffness continuation); it is cut into contiguous
-  **chains** of at most ``chain_length`` points.  A chain is the unit of parallel work: it
-  starts at its point nearest to a seed gait (warm start from the seed) and walks outward,
+  **chains** of at most ``chain_length`` points.  A chain starts at its point nearest to a
+  seed gait (warm start from the seed) and walks outward in two branches (up, then down),
   each point warm-started from its converged neighbour in the chain (continuation); with no
   converged neighbour it starts from the seed, and when that fails from a cold start.
 * The client (this process) keeps every chain's state, submits each point as soon as its warm
@@ -584,28 +584,14 @@ class _ChainWalk:
         return position not in self.computed and _to_compute(self.done.get(self._point(position).key),
                                                              self.retry_failed)
 
-    def has_work(self) -> bool:
-        """A point of this chain is in flight or still to compute."""
-        return any(self._open(position) for position in range(len(self.chain.order)))
-
-    def heads(self) -> int:
-        """How many of this chain's points could be in flight at once from now on: 1 while its first
-        point is open, then its branches with open points."""
-        if self._open(0):
-            return 1
-        return sum(any(self._open(position) for position in branch) for branch in self.branches)
-
     def ready(self) -> list:
-        """``[(open points left on its branch, position)]`` of the points that can start now: the
-        first point, or once it is done the next open point of each branch with none in flight."""
-        if self._open(0):
-            return [] if 0 in self.flying else [(sum(map(self._open, range(len(self.chain.order)))), 0)]
-        out = []
-        for branch in self.branches:
-            left = [position for position in branch if self._open(position)]
-            if left and left[0] not in self.flying:
-                out.append((len(left), left[0]))
-        return out
+        """``[(open points on its path ahead, position)]`` of the points that can start now: the
+        first point (its path: itself and its longer branch), or once it is done the next open
+        point of each branch with none in flight (the branch's open points)."""
+        lefts = [[position for position in branch if self._open(position)] for branch in self.branches]
+        if self._open(0):  # its path ahead: itself, then its longer branch
+            return [] if 0 in self.flying else [(1 + max(map(len, lefts), default=0), 0)]
+        return [(len(left), left[0]) for left in lefts if left and left[0] not in self.flying]
 
     def take(self, position: int):
         """``(point, starts)`` of a ready point, now in flight."""
@@ -674,7 +660,7 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
     for future in tqdm(cf.as_completed(futures), total=len(futures), desc="hzd-pin sweep: dominance pass",
                        unit="point", disable=not bar_progress, file=sys.stderr, dynamic_ncols=True):
         key = futures[future]
-        new, old = future.result(), records[key]
+        new, old = _result(future, key), records[key]
         better = (new.get("status") == "converged" and new.get("check_passed")
                   and new["cost_of_transport"] < old["cost_of_transport"])
         if better:
@@ -728,8 +714,8 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
             os.environ.setdefault(name, "1")
         executor = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
     try:
-        # the local pool's cores that finished chains leave idle go to the Jacobians of the
-        # others (a remote executor's cores are unknown: 1)
+        # the local pool's cores that the points in flight leave idle go to the Jacobians of the
+        # points submitted next (a remote executor's cores are unknown: 1)
         from .optimization import available_cores
 
         cores = min(workers, available_cores())
@@ -763,30 +749,36 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
     active = {}
 
     def submit_ready():
-        # the local pool's cores beyond the points that can run at once go to their Jacobians
-        live = sum(w.heads() for w in walks)
-        jobs = max(1, cores // max(1, live))
         ready = sorted((-left, k, position) for k, walk in enumerate(walks) for left, position in walk.ready())
-        for _, k, position in ready:
-            if capacity is not None and len(active) >= capacity:
-                break
+        n_new = len(ready) if capacity is None else max(0, min(len(ready), capacity - len(active)))
+        # the local pool's cores that the points in flight do not use go to the new points' Jacobians
+        # (jacobian_workers; the result does not depend on it)
+        jobs = max(1, (cores - sum(a[3] for a in active.values())) // max(1, n_new))
+        for _, k, position in ready[:n_new]:
             point, starts = walks[k].take(position)
-            active[executor.submit(solve_point, params_dict, asdict(point), starts, jobs)] = (walks[k], position, point)
+            future = executor.submit(solve_point, params_dict, asdict(point), starts, jobs)
+            active[future] = (walks[k], position, point, jobs)
 
     submit_ready()
     while active:
         finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
         for future in finished:
-            walk, position, point = active.pop(future)
-            try:
-                record = future.result()
-            except Exception as exc:  # noqa: BLE001 - solve_point returns failures: this is the executor's
-                # not the point's: nothing is recorded, so that a re-run computes the point
-                raise StudyError(f"the workers failed while computing {point.key} ({type(exc).__name__}: "
-                                 f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}); the finished "
-                                 "points are kept: re-run the same command to resume") from None
+            walk, position, point, _ = active.pop(future)
+            record = _result(future, point.key)
             _finish(walk, position, point, record, out, bar, order)
         submit_ready()
+
+
+def _result(future, key: str) -> dict:
+    """A finished point's record; a failure of the executor (not of the point: solve_point returns
+    those) is a StudyError, and nothing is recorded, so that a re-run computes the point."""
+    try:
+        return future.result()
+    except Exception as exc:  # noqa: BLE001 - a dead worker process, a lost Dask worker, ...
+        text = str(exc).strip()
+        raise StudyError(f"the workers failed while computing {key} ({type(exc).__name__}: "
+                         f"{text.splitlines()[0] if text else ''}); the finished points are kept: re-run the "
+                         "same command to resume") from None
 
 
 # ------------------------------------------------------------------------ Dask

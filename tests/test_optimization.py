@@ -558,7 +558,7 @@ def test_sizes_count_the_stability_rows(robot, name):
 
 @pytest.mark.parametrize("batch", [False, True])
 def test_a_segment_over_its_evaluation_budget_is_an_infeasible_point(robot, batch):
-    """A trial point whose stance integration exceeds StepOptions.max_rhs_evaluations (session 16: a
+    """A trial point whose stance integration exceeds StepOptions.evaluation_budget (session 16: a
     creeping stiff integration grew a study worker to 24 GB) evaluates as a failed point, and its
     Jacobian (batched SSP columns too) is finite: the optimizer backs off instead of waiting."""
     from dataclasses import replace
@@ -568,11 +568,11 @@ def test_a_segment_over_its_evaluation_budget_is_an_infeasible_point(robot, batc
 
     gait = load_gait(BUNDLED / "compliant_2.0.json")
     options = OptimizationOptions(max_floquet=1.0, batch_columns=batch)
-    tight = replace(options, step=replace(options.step, max_rhs_evaluations=300))
+    tight = replace(options, step=replace(options.step, evaluation_budget=300 * 42))
     prob = GaitProblem(robot, load_ground("peat"), gait.speed, tight)
     x = decision_vector_from_gait(prob, gait)
     out = prob.evaluate(x)
-    assert not out["ok"] and "gave up after 300 right-hand-side evaluations" in out["message"]
+    assert not out["ok"] and "gave up after 300 right-hand-side evaluations of 42" in out["message"]
     assert all(np.all(np.isfinite(part)) for part in prob.jacobians(x))
     assert GaitProblem(robot, load_ground("peat"), gait.speed, options).evaluate(x)["ok"]
 

@@ -383,6 +383,16 @@ def test_torque_limit_saturates(stable_gait, robot):
         assert np.abs(residual).max() < EOM_TOL * max(1.0, np.abs(robot.nonlinear_effects(q, v)).max())
 
 
+def test_a_segment_over_its_evaluation_budget_ends_the_run_as_a_failure(stable_gait):
+    """SimulationOptions.evaluation_budget: a segment needing more right-hand sides ends the run with
+    integration_failure naming the budget (not an unbounded integration); within it the run is the
+    unbudgeted one."""
+    sim = simulate(stable_gait, 1, options=SimulationOptions(evaluation_budget=50 * 14))
+    assert sim.status == "integration_failure" and "gave up after 50 right-hand-side evaluations of 14" in sim.message
+    with pytest.raises(ValueError, match="evaluation_budget"):
+        SimulationOptions(evaluation_budget=0)
+
+
 # ------------------------------------------------------------------ SIM.npz
 CONTRACT_KEYS = {"format", "version", "gait_json", "ground_json", "urdf", "t", "q", "v", "tau", "joint_names",
                  "force", "contact_x", "stance", "phase", "step_index", "step_t_start", "step_t_end",

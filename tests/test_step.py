@@ -181,19 +181,19 @@ def test_failures_are_typed_results_not_exceptions(robot, guess):
 
 
 def test_an_integration_over_its_evaluation_budget_is_a_failed_step(robot, guess):
-    """StepOptions.max_rhs_evaluations: a phase integration that needs more right-hand sides is a
-    failed step naming the budget (no unbounded run, no exception); within the budget the step is
-    the unbudgeted one to the bit (counting changes nothing)."""
+    """StepOptions.evaluation_budget (right-hand sides x state size): a phase integration that needs
+    more is a failed step naming the budget (no unbounded run, no exception); within the budget the
+    step is the unbudgeted one to the bit (counting changes nothing)."""
     z0 = start_state(make_runner(robot, guess, "peat"), guess)
     full = make_runner(robot, guess, "peat").step(z0, variational=True)
     assert full.success and full.nfev > 200
-    res = make_runner(robot, guess, "peat", max_rhs_evaluations=200).step(z0, variational=True)
+    res = make_runner(robot, guess, "peat", evaluation_budget=200 * 42).step(z0, variational=True)  # 6 + 36 values
     assert not res.success and res.status == "integration_failure"
-    assert "gave up after 200 right-hand-side evaluations" in res.message
-    within = make_runner(robot, guess, "peat", max_rhs_evaluations=full.nfev).step(z0, variational=True)
+    assert "gave up after 200 right-hand-side evaluations of 42 values" in res.message
+    within = make_runner(robot, guess, "peat", evaluation_budget=full.nfev * 42).step(z0, variational=True)
     assert within.success and np.array_equal(within.z_next, full.z_next)
-    with pytest.raises(ValueError, match="max_rhs_evaluations"):
-        StepOptions(max_rhs_evaluations=0)
+    with pytest.raises(ValueError, match="evaluation_budget"):
+        StepOptions(evaluation_budget=0)
 
 
 def test_no_event_at_the_phase_start(stepped):

@@ -202,8 +202,8 @@ def test_chains_walk_outward_from_the_seed_and_cover_every_point_once():
 
 def test_a_chain_walks_its_two_branches_at_once_each_in_order(tmp_path):
     """_ChainWalk: the first point alone; once it is done, the next point of each branch (up 2.1,
-    down 1.9) warm-started from it, both ready at once, each with the open points left on its
-    branch (the scheduler's priority); a branch's next point waits for its own predecessor only; a
+    down 1.9) warm-started from it, both ready at once, each with the open points on its path ahead
+    (the scheduler's priority); a branch's next point waits for its own predecessor only; a
     point that failed in this run (retry_failed) is not handed out again, and its successor
     warm-starts from the point before it; resumed points are skipped."""
     from hzd_pin.study import _ChainWalk
@@ -224,10 +224,9 @@ def test_a_chain_walks_its_two_branches_at_once_each_in_order(tmp_path):
         return [(left, point.speed, [start[0] for start in starts]) for left, point, starts, _ in tasks]
 
     walk = _ChainWalk(chain, None, {}, tmp_path, retry_failed=True)
-    assert walk.heads() == 1 and speeds(take_all(walk)) == [(5, 2.0, [])]
+    assert speeds(take_all(walk)) == [(3, 2.0, [])]  # its path ahead: 2.0, 2.1, 2.2
     assert walk.ready() == []  # in flight
     walk.finished(0, record(0))
-    assert walk.heads() == 2
     tasks = take_all(walk)
     assert speeds(tasks) == [(2, 2.1, ["warm from rigid_L1_v2.000"]), (2, 1.9, ["warm from rigid_L1_v2.000"])]
     assert walk.ready() == []
@@ -236,63 +235,78 @@ def test_a_chain_walks_its_two_branches_at_once_each_in_order(tmp_path):
     assert speeds(take_all(walk)) == [(1, 1.8, ["warm from rigid_L1_v2.000"])]  # 1.9 failed: from 2.0
     walk.finished(up, record(up))
     assert speeds(take_all(walk)) == [(1, 2.2, ["warm from rigid_L1_v2.100"])]
-    assert walk.has_work() and walk.heads() == 2
     # resumed: 2.0 and 2.1 done before this run, so both branches start at once
     done = {r["key"]: r for r in (record(0), record(1))}
     resumed = _ChainWalk(chain, None, done, tmp_path)
     assert speeds(take_all(resumed)) == [(1, 2.2, ["warm from rigid_L1_v2.100"]), (2, 1.9, ["warm from rigid_L1_v2.000"])]
 
 
-def test_the_scheduler_keeps_its_capacity_and_runs_the_longest_branch_first(tmp_path):
-    """_run_parallel on a stand-in executor that finishes the oldest point first: never more than
-    `capacity` points in flight, every point once, a point only after its warm start, and of the
-    ready points the one with the most points left on its branch first."""
+def _schedule(params, folder, cores: int, capacity):
+    """_run_parallel on a stand-in executor that finishes the oldest point first (each as failed):
+    ``[(ground, speed, points in flight before it, its Jacobian processes)]`` in submission order."""
     import concurrent.futures as cf
     from dataclasses import asdict
 
     from hzd_pin.study import _ChainWalk, _run_parallel
 
-    params = StudyParameters(grounds=("rigid", "peat"), speeds=parse_speeds("1.9:2.5:0.1"))
-    walks = [_ChainWalk(c, None, {}, tmp_path) for c in study_chains(params)]
+    walks = [_ChainWalk(c, None, {}, folder) for c in study_chains(params)]
     for name in ("points", "gaits"):
-        (tmp_path / name).mkdir()
+        (folder / name).mkdir(parents=True)
+    keys = {(p.ground, p.speed): p.key for p in study_points(params)}
+    log, pending = [], []
 
     class Executor:
-        def __init__(self):
-            self.log, self.pending = [], []
-
         def submit(self, fn, params_dict, point, starts, jobs):
             future = cf.Future()
-            self.log.append((point["ground"], point["speed"], len(self.pending), [s for s, _ in starts]))
-            self.pending.append((future, point))
+            log.append((point["ground"], point["speed"], len(pending), jobs))
+            pending.append((future, point))
             return future
 
-    executor = Executor()
+    class Bar:
+        def set_postfix_str(self, *args, **kwargs):
+            pass
+
+        def update(self, n):
+            pass
+
     real_wait = cf.wait
 
     def finish_oldest(futures, return_when):
-        future, point = executor.pending.pop(0)
-        key = next(p.key for w in walks for p in w.chain.points if asdict(p) == point)
-        future.set_result({"key": key, "status": "failed", "reason": "stand-in"})
+        future, point = pending.pop(0)
+        future.set_result({"key": keys[point["ground"], point["speed"]], "status": "failed", "reason": "stand-in"})
         return real_wait(futures, return_when=return_when)
 
-    class Bar:
-        def set_postfix_str(self, *a, **k): pass
-        def update(self, n): pass
-
-    cf_wait, cf.wait = cf.wait, finish_oldest
+    cf.wait = finish_oldest
     try:
-        _run_parallel(walks, asdict(params), tmp_path, Bar(), [p.key for p in study_points(params)], executor,
-                      cores=2, capacity=2)
+        _run_parallel(walks, asdict(params), folder, Bar(), [p.key for p in study_points(params)], Executor(),
+                      cores=cores, capacity=capacity)
     finally:
-        cf.wait = cf_wait
-    assert sorted((g, v) for g, v, _, _ in executor.log) == sorted((p.ground, p.speed) for p in study_points(params))
-    assert max(n for _, _, n, _ in executor.log) == 1  # at most one other in flight at each submission
+        cf.wait = real_wait
+    return log
+
+
+def test_the_scheduler_keeps_its_capacity_and_runs_the_longest_path_first(tmp_path):
+    """Never more than `capacity` points in flight, every point once, a point only after its warm
+    start, of the ready points the one with the longest path ahead first; the cores the points in
+    flight leave idle go to the next point's Jacobians."""
+    params = StudyParameters(grounds=("rigid", "peat"), speeds=parse_speeds("1.9:2.5:0.1"))
+    log = _schedule(params, tmp_path / "two", cores=2, capacity=2)
+    assert sorted((g, v) for g, v, _, _ in log) == sorted((p.ground, p.speed) for p in study_points(params))
+    assert max(n for _, _, n, _ in log) == 1 and {jobs for *_, jobs in log} == {1}  # two chains: 1 core each
     # each chain's up branch (5 points) before its down branch (1): 1.9 only when 2.5 is as far;
     # the chains alternate as the oldest point finishes first
-    assert [(g, v) for g, v, _, _ in executor.log] == [
+    assert [(g, v) for g, v, _, _ in log] == [
         ("rigid", 2.0), ("peat", 2.0), ("rigid", 2.1), ("peat", 2.1), ("rigid", 2.2), ("peat", 2.2), ("rigid", 2.3),
         ("peat", 2.3), ("rigid", 2.4), ("peat", 2.4), ("rigid", 2.5), ("rigid", 1.9), ("peat", 2.5), ("peat", 1.9)]
+    # one chain: its first point alone on both cores, then its two branches on one core each (2.1
+    # finishes first: 2.2 starts beside 1.9)
+    log = _schedule(StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.2:0.1")), tmp_path / "one",
+                    cores=2, capacity=2)
+    assert [(v, n, jobs) for _, v, n, jobs in log] == [(2.0, 0, 2), (2.1, 0, 1), (1.9, 1, 1), (2.2, 1, 1)]
+    # no capacity (a Dask cluster): every ready point at once
+    log = _schedule(StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.2:0.1")), tmp_path / "dask",
+                    cores=1, capacity=None)
+    assert [(v, n, jobs) for _, v, n, jobs in log] == [(2.0, 0, 1), (2.1, 0, 1), (1.9, 1, 1), (2.2, 1, 1)]
 
 
 def test_chains_do_not_depend_on_the_workers():
