@@ -211,8 +211,9 @@ class SimulationOptions:
     phase_range : (float, float)
         The phase variable outside this range is a failure (as StepOptions).
     evaluation_budget : int
-        Right-hand-side evaluations x state size (14) of one integration segment beyond which it
-        is an ``integration_failure`` (as :attr:`hzd_pin.step.StepOptions.evaluation_budget`).
+        Right-hand-side evaluations x 42 (the state's 14 values count as
+        :data:`hzd_pin.step.BUDGET_MIN_SIZE`) of one integration segment beyond which the run ends
+        as an ``integration_failure`` (as :attr:`hzd_pin.step.StepOptions.evaluation_budget`).
     """
 
     kp: float = 1000.0

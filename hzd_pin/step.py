@@ -88,8 +88,9 @@ class StepOptions:
     min_com_height: float = 0.2  # m, CoM this low means the robot has collapsed
     phase_range: tuple = (-0.5, 1.5)  # extrapolation of the Bezier posture beyond this is not trusted
     # the work of one integration before it is a failed step (budgeted_solve_ivp): right-hand-side
-    # evaluations x the state's size.  2e7 is 476 000 evaluations of a 6-D phase with its fundamental
-    # matrix (42 values), 3.3e6 of a plain 6-D one, 13 600 of a 35-column StanceBatch (1470 values).
+    # evaluations x the state's size (at least BUDGET_MIN_SIZE).  2e7 is 476 000 evaluations of a 6-D
+    # phase, with or without its fundamental matrix (42 values), 13 600 of a 35-column StanceBatch
+    # (1470 values); the dense output at the budget: ~1 GB.
     # Measured maxima (42 values): the bundled peat gait's Jacobian (rtol 1e-9) 1468, its check
     # (rtol 1e-12) 2436, the check of the stiffness study's factor-16 gait 13 806; its batch 2136
     evaluation_budget: int = 20_000_000
@@ -104,13 +105,16 @@ class StepOptions:
             raise ValueError("evaluation_budget must be >= 1")
 
 
+BUDGET_MIN_SIZE = 42  # values: a 6-D phase with its fundamental matrix
+
+
 class _BudgetExceeded(Exception):
     """Raised by a budgeted right-hand side; never leaves :func:`budgeted_solve_ivp`."""
 
 
 def budgeted_solve_ivp(fun, t_span, y0, budget: int, **kwargs):
     """:func:`scipy.integrate.solve_ivp` that gives up once ``fun`` was called more than
-    ``budget / len(y0)`` times (:attr:`StepOptions.evaluation_budget`): then a failed result
+    ``budget / max(len(y0), BUDGET_MIN_SIZE)`` times (:attr:`StepOptions.evaluation_budget`): then a failed result
     (``status`` -1, ``success`` False, ``message`` saying so, no ``sol``, no events) like the one
     solve_ivp returns when its step size underflows.
 
@@ -122,7 +126,9 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, **kwargs):
     from scipy.integrate._ivp.ivp import OdeResult
 
     y0 = np.asarray(y0, dtype=float)
-    limit = max(1, int(budget) // max(1, y0.size))
+    # a step of the dense output costs ~14 floats per value plus a floor of Python objects: a state
+    # of fewer than BUDGET_MIN_SIZE values counts as that many
+    limit = max(1, int(budget) // max(BUDGET_MIN_SIZE, y0.size))
     calls = [0]
 
     def counted(t, y):

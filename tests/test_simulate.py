@@ -387,7 +387,7 @@ def test_a_segment_over_its_evaluation_budget_ends_the_run_as_a_failure(stable_g
     """SimulationOptions.evaluation_budget: a segment needing more right-hand sides ends the run with
     integration_failure naming the budget (not an unbounded integration); within it the run is the
     unbudgeted one."""
-    sim = simulate(stable_gait, 1, options=SimulationOptions(evaluation_budget=50 * 14))
+    sim = simulate(stable_gait, 1, options=SimulationOptions(evaluation_budget=50 * 42))  # 14 values count as 42
     assert sim.status == "integration_failure" and "gave up after 50 right-hand-side evaluations of 14" in sim.message
     with pytest.raises(ValueError, match="evaluation_budget"):
         SimulationOptions(evaluation_budget=0)
