@@ -88,12 +88,15 @@ class StepOptions:
     min_com_height: float = 0.2  # m, CoM this low means the robot has collapsed
     phase_range: tuple = (-0.5, 1.5)  # extrapolation of the Bezier posture beyond this is not trusted
     # the work of one integration before it is a failed step (budgeted_solve_ivp): right-hand-side
-    # evaluations x the state's size (at least BUDGET_MIN_SIZE).  2e7 is 476 000 evaluations of a 6-D
-    # phase, with or without its fundamental matrix (42 values), 13 600 of a 35-column StanceBatch
-    # (1470 values); the dense output at the budget: ~1 GB.
-    # Measured maxima (42 values): the bundled peat gait's Jacobian (rtol 1e-9) 1468, its check
-    # (rtol 1e-12) 2436, the check of the stiffness study's factor-16 gait 13 806; its batch 2136
-    evaluation_budget: int = 20_000_000
+    # evaluations x the state's size (at least BUDGET_MIN_SIZE).  8e6 is 190 000 evaluations of a 6-D
+    # phase, with or without its fundamental matrix (42 values), 5 400 of a 35-column StanceBatch
+    # (1470 values, which then falls back to its columns one by one).  The dense output it bounds:
+    # LSODA keeps ~14 floats per value per step, about one step per evaluation, so ~1 GB at the
+    # budget for 42 values or more, ~0.3 GB for a plain 6-D phase (measured at the former 2e7:
+    # a creeping plain 6-D trial stance, 476 000 evaluations, held ~0.7 GB).  Measured maxima in
+    # normal use (42 values): the bundled peat gait's Jacobian (rtol 1e-9) 1468, its check (rtol
+    # 1e-12) 2436, the check of the stiffness study's factor-16 gait 13 806; the peat batch 2136
+    evaluation_budget: int = 8_000_000
 
     def __post_init__(self):
         for name in ("ssp_method", "flight_method"):
@@ -101,22 +104,26 @@ class StepOptions:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: {', '.join(METHODS)}")
         if not (0 < self.rtol < 1 and self.atol > 0):
             raise ValueError("rtol must be in (0, 1) and atol > 0")
-        if not self.evaluation_budget >= 1:
-            raise ValueError("evaluation_budget must be >= 1")
+        _check_budget(self.evaluation_budget)
 
 
 BUDGET_MIN_SIZE = 42  # values: a 6-D phase with its fundamental matrix
+
+
+def _check_budget(budget) -> None:
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
+        raise ValueError(f"evaluation_budget must be an integer >= 1, got {budget!r}")
 
 
 class _BudgetExceeded(Exception):
     """Raised by a budgeted right-hand side; never leaves :func:`budgeted_solve_ivp`."""
 
 
-def budgeted_solve_ivp(fun, t_span, y0, budget: int, **kwargs):
+def budgeted_solve_ivp(fun, t_span, y0, budget: int, option: str = "StepOptions.evaluation_budget", **kwargs):
     """:func:`scipy.integrate.solve_ivp` that gives up once ``fun`` was called more than
     ``budget / max(len(y0), BUDGET_MIN_SIZE)`` times (:attr:`StepOptions.evaluation_budget`): then a failed result
     (``status`` -1, ``success`` False, ``message`` saying so, no ``sol``, no events) like the one
-    solve_ivp returns when its step size underflows.
+    solve_ivp returns when its step size underflows; ``option`` names the budget in the message.
 
     solve_ivp has no step limit, and its dense output keeps every step (its size grows as the
     evaluations times the state's size, hence the budget's unit): a trial point of an optimization
@@ -126,8 +133,8 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, **kwargs):
     from scipy.integrate._ivp.ivp import OdeResult
 
     y0 = np.asarray(y0, dtype=float)
-    # a step of the dense output costs ~14 floats per value plus a floor of Python objects: a state
-    # of fewer than BUDGET_MIN_SIZE values counts as that many
+    # a step of the dense output costs ~14 floats per value plus a floor of Python objects (~0.7 kB):
+    # a state of fewer than BUDGET_MIN_SIZE values counts as that many
     limit = max(1, int(budget) // max(BUDGET_MIN_SIZE, y0.size))
     calls = [0]
 
@@ -146,8 +153,7 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, **kwargs):
                          t_events=None if events is None else [np.empty(0)] * n_events,
                          y_events=None if events is None else [np.empty((0, y0.size))] * n_events,
                          nfev=limit, njev=0, nlu=0, status=-1, success=False,
-                         message=f"gave up after {limit} right-hand-side evaluations of {y0.size} values "
-                                 "(StepOptions.evaluation_budget)")
+                         message=f"gave up after {limit} right-hand-side evaluations of {y0.size} values ({option})")
 
 
 @dataclass

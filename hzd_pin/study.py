@@ -16,10 +16,10 @@ Data flow::
   seed gait (warm start from the seed) and walks outward in two branches (up, then down),
   each point warm-started from its converged neighbour in the chain (continuation); with no
   converged neighbour it starts from the seed, and when that fails from a cold start.
-* The client (this process) keeps every chain's state, submits each point as soon as its warm
-  start is done (a chain's first point alone, then one point at a time on each of its two
-  branches, upward and downward from the first point: the downward one need not wait for the
-  upward one), and writes each result as it arrives -- the gait file first, then the point record
+* The client (this process) keeps every chain's state, submits each point once its warm start
+  is done and a worker is free (a chain's first point alone, then one point at a time on each
+  of its two branches, upward and downward from the first point: the downward one need not wait
+  for the upward one; the longest path ahead first), and writes each result as it arrives -- the gait file first, then the point record
   (atomically, so a record means its gait exists), then the table.  Workers only compute,
   so a Dask cluster needs no shared file system.  Re-running the same study resumes: points
   with a record are skipped (failed ones too, with their reason; ``retry_failed`` re-runs
@@ -745,7 +745,7 @@ def _finish(walk: _ChainWalk, position: int, point: Point, record: dict, out: Pa
 def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1, capacity: int | None = None) -> None:
     """Compute the walks' points on ``executor``: each point once its warm start is done, at most
     ``capacity`` at a time (None: every ready point, the executor queues them), the points with the
-    longest branch still ahead first (the critical path of the study)."""
+    longest path still ahead first (:meth:`_ChainWalk.ready`; the critical path of the study)."""
     active = {}
 
     def submit_ready():

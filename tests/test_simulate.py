@@ -385,12 +385,14 @@ def test_torque_limit_saturates(stable_gait, robot):
 
 def test_a_segment_over_its_evaluation_budget_ends_the_run_as_a_failure(stable_gait):
     """SimulationOptions.evaluation_budget: a segment needing more right-hand sides ends the run with
-    integration_failure naming the budget (not an unbounded integration); within it the run is the
-    unbudgeted one."""
+    integration_failure naming the budget (not an unbounded integration); a budget that is not a
+    positive integer is refused."""
     sim = simulate(stable_gait, 1, options=SimulationOptions(evaluation_budget=50 * 42))  # 14 values count as 42
-    assert sim.status == "integration_failure" and "gave up after 50 right-hand-side evaluations of 14" in sim.message
-    with pytest.raises(ValueError, match="evaluation_budget"):
-        SimulationOptions(evaluation_budget=0)
+    assert sim.status == "integration_failure"
+    assert "gave up after 50 right-hand-side evaluations of 14 values (SimulationOptions.evaluation_budget)" in sim.message
+    for bad in (0, float("inf"), 1e6, True):
+        with pytest.raises(ValueError, match="evaluation_budget must be an integer >= 1"):
+            SimulationOptions(evaluation_budget=bad)
 
 
 # ------------------------------------------------------------------ SIM.npz

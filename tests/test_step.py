@@ -192,8 +192,10 @@ def test_an_integration_over_its_evaluation_budget_is_a_failed_step(robot, guess
     assert "gave up after 200 right-hand-side evaluations of 42 values" in res.message
     within = make_runner(robot, guess, "peat", evaluation_budget=full.nfev * 42).step(z0, variational=True)
     assert within.success and np.array_equal(within.z_next, full.z_next)
-    with pytest.raises(ValueError, match="evaluation_budget"):
-        StepOptions(evaluation_budget=0)
+    assert "(StepOptions.evaluation_budget)" in res.message
+    for bad in (0, float("inf"), 2.5e7):
+        with pytest.raises(ValueError, match="evaluation_budget must be an integer >= 1"):
+            StepOptions(evaluation_budget=bad)
 
 
 def test_no_event_at_the_phase_start(stepped):

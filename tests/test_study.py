@@ -239,6 +239,9 @@ def test_a_chain_walks_its_two_branches_at_once_each_in_order(tmp_path):
     done = {r["key"]: r for r in (record(0), record(1))}
     resumed = _ChainWalk(chain, None, done, tmp_path)
     assert speeds(take_all(resumed)) == [(1, 2.2, ["warm from rigid_L1_v2.100"]), (2, 1.9, ["warm from rigid_L1_v2.000"])]
+    # uneven branches (up 2.1, 2.2; down 1.9): a first point's path is itself and its longer branch
+    (uneven,) = study_chains(StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.2:0.1")))
+    assert _ChainWalk(uneven, None, {}, tmp_path).ready() == [(3, 0)]
 
 
 def _schedule(params, folder, cores: int, capacity):
@@ -247,12 +250,11 @@ def _schedule(params, folder, cores: int, capacity):
     import concurrent.futures as cf
     from dataclasses import asdict
 
-    from hzd_pin.study import _ChainWalk, _run_parallel
+    from hzd_pin.study import Point, _ChainWalk, _run_parallel
 
     walks = [_ChainWalk(c, None, {}, folder) for c in study_chains(params)]
     for name in ("points", "gaits"):
         (folder / name).mkdir(parents=True)
-    keys = {(p.ground, p.speed): p.key for p in study_points(params)}
     log, pending = [], []
 
     class Executor:
@@ -273,7 +275,7 @@ def _schedule(params, folder, cores: int, capacity):
 
     def finish_oldest(futures, return_when):
         future, point = pending.pop(0)
-        future.set_result({"key": keys[point["ground"], point["speed"]], "status": "failed", "reason": "stand-in"})
+        future.set_result({"key": Point(**point).key, "status": "failed", "reason": "stand-in"})
         return real_wait(futures, return_when=return_when)
 
     cf.wait = finish_oldest
@@ -303,10 +305,11 @@ def test_the_scheduler_keeps_its_capacity_and_runs_the_longest_path_first(tmp_pa
     log = _schedule(StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.2:0.1")), tmp_path / "one",
                     cores=2, capacity=2)
     assert [(v, n, jobs) for _, v, n, jobs in log] == [(2.0, 0, 2), (2.1, 0, 1), (1.9, 1, 1), (2.2, 1, 1)]
-    # no capacity (a Dask cluster): every ready point at once
-    log = _schedule(StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.2:0.1")), tmp_path / "dask",
-                    cores=1, capacity=None)
-    assert [(v, n, jobs) for _, v, n, jobs in log] == [(2.0, 0, 1), (2.1, 0, 1), (1.9, 1, 1), (2.2, 1, 1)]
+    # no capacity (a Dask cluster): every ready point at once, one core each
+    log = _schedule(params, tmp_path / "dask", cores=1, capacity=None)
+    assert max(n for _, _, n, _ in log) == 3 and {jobs for *_, jobs in log} == {1}
+    assert [(g, v, n) for g, v, n, _ in log[:4]] == [("rigid", 2.0, 0), ("peat", 2.0, 1), ("rigid", 2.1, 1),
+                                                     ("rigid", 1.9, 2)]
 
 
 def test_chains_do_not_depend_on_the_workers():
