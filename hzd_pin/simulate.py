@@ -92,7 +92,7 @@ from .errors import GaitFormatError, HzdPinError, SimulationFormatError
 from .gait import Gait, check_urdf_matches, gait_to_dict, resolve_urdf_path
 from .ground import CompliantGround, ground_from_dict
 from .robot import GRAVITY, FiveLinkRobot
-from .step import GUARD_MASK, METHODS, TOUCHDOWN_TOLERANCE, _check_budget, budgeted_solve_ivp, first_stepped_over
+from .step import GUARD_MASK, METHODS, TOUCHDOWN_TOLERANCE, budgeted_solve_ivp, check_evaluation_budget, first_stepped_over
 from .transitions import inelastic_impact, relabel
 from .virtual_constraints import VirtualConstraint
 from .zero_dynamics import TAKEOFF_GUARDS
@@ -245,7 +245,7 @@ class SimulationOptions:
             raise ValueError(f"samples_per_phase must be >= 100, got {self.samples_per_phase}")
         if not self.t_max_phase > 0:
             raise ValueError(f"t_max_phase must be > 0 s, got {self.t_max_phase}")
-        _check_budget(self.evaluation_budget)
+        check_evaluation_budget(self.evaluation_budget)
         if self.torque_limit is not None:
             limit = np.broadcast_to(np.asarray(self.torque_limit, dtype=float), (N_ACT,)).copy()
             if not np.all(limit > 0):
@@ -558,8 +558,9 @@ class ClosedLoop:
             events = self.events(mode, t)
             method = self.methods[mode.phase]
             try:
-                sol = budgeted_solve_ivp(self.rhs(mode), (t, phase_start + opts.t_max_phase), yv, opts.evaluation_budget,
-                                         "SimulationOptions.evaluation_budget", method=method, rtol=opts.rtol, atol=opts.atol, dense_output=True,
+                sol = budgeted_solve_ivp(self.rhs(mode), (t, phase_start + opts.t_max_phase), yv,
+                                         opts.evaluation_budget, "SimulationOptions.evaluation_budget",
+                                         method=method, rtol=opts.rtol, atol=opts.atol, dense_output=True,
                                          events=[e[2] for e in events])
             except ERRORS_AS_FAILURES as exc:
                 status = "integration_failure"

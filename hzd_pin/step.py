@@ -104,13 +104,14 @@ class StepOptions:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: {', '.join(METHODS)}")
         if not (0 < self.rtol < 1 and self.atol > 0):
             raise ValueError("rtol must be in (0, 1) and atol > 0")
-        _check_budget(self.evaluation_budget)
+        check_evaluation_budget(self.evaluation_budget)
 
 
 BUDGET_MIN_SIZE = 42  # values: a 6-D phase with its fundamental matrix
 
 
-def _check_budget(budget) -> None:
+def check_evaluation_budget(budget) -> None:
+    """StepOptions / SimulationOptions: the budget is an integer >= 1 (ValueError otherwise)."""
     if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
         raise ValueError(f"evaluation_budget must be an integer >= 1, got {budget!r}")
 

@@ -19,11 +19,11 @@ Data flow::
 * The client (this process) keeps every chain's state, submits each point once its warm start
   is done and a worker is free (a chain's first point alone, then one point at a time on each
   of its two branches, upward and downward from the first point: the downward one need not wait
-  for the upward one; the longest path ahead first), and writes each result as it arrives -- the gait file first, then the point record
-  (atomically, so a record means its gait exists), then the table.  Workers only compute,
-  so a Dask cluster needs no shared file system.  Re-running the same study resumes: points
-  with a record are skipped (failed ones too, with their reason; ``retry_failed`` re-runs
-  them).  A killed run loses only the points in flight.
+  for the upward one; the longest path ahead first), and writes each result as it arrives --
+  the gait file first, then the point record (atomically, so a record means its gait exists),
+  then the table.  Workers only compute, so a Dask cluster needs no shared file system.
+  Re-running the same study resumes: points with a record are skipped (failed ones too, with
+  their reason; ``retry_failed`` re-runs them).  A killed run loses only the points in flight.
 
 The chains depend on ``chain_length`` and the seeds, never on the number of workers: the
 same study gives the same table on 1 or N workers, on the pool or on Dask.
@@ -753,7 +753,7 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
         n_new = len(ready) if capacity is None else max(0, min(len(ready), capacity - len(active)))
         # the local pool's cores that the points in flight do not use go to the new points' Jacobians
         # (jacobian_workers; the result does not depend on it)
-        jobs = max(1, (cores - sum(a[3] for a in active.values())) // max(1, n_new))
+        jobs = max(1, (cores - sum(used for *_, used in active.values())) // max(1, n_new))
         for _, k, position in ready[:n_new]:
             point, starts = walks[k].take(position)
             future = executor.submit(solve_point, params_dict, asdict(point), starts, jobs)
