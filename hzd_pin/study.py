@@ -40,6 +40,7 @@ import os
 import sys
 import time
 import traceback
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
@@ -708,11 +709,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     # between an in-process run and a 1-thread worker)
     own = executor is None
     if own:
-        import multiprocessing
-
-        for name in THREAD_LIMITS:  # the workers inherit it: one core each
-            os.environ.setdefault(name, "1")
-        executor = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        executor = _LocalPool(workers)
     try:
         # the local pool's cores that the points in flight leave idle go to the Jacobians of the
         # points submitted next (a remote executor's cores are unknown: 1)
@@ -725,10 +722,7 @@ def run_study(params: StudyParameters, out, workers: int = 1, executor: cf.Execu
     finally:
         bar.close()
         if own:
-            processes = list((getattr(executor, "_processes", None) or {}).values())
-            executor.shutdown(wait=False, cancel_futures=True)
-            for process in processes:
-                process.terminate()  # points in flight are lost by design; finished ones are on disk
+            executor.close()  # points in flight are lost by design; finished ones are on disk
     records = load_table(out)
     _write_table(out, records, order)
     return records
@@ -742,42 +736,138 @@ def _finish(walk: _ChainWalk, position: int, point: Point, record: dict, out: Pa
     bar.update(1)
 
 
-def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1, capacity: int | None = None) -> None:
+class _LocalPool:
+    """The study's own pool of ``workers`` single-threaded ``spawn`` processes, as an executor that
+    :func:`_run_parallel` can renew: when one of its processes dies (the system's out-of-memory
+    killer, a signal) the pool is broken and every point in flight on it is lost."""
+
+    def __init__(self, workers: int):
+        import multiprocessing
+
+        for name in THREAD_LIMITS:  # the workers inherit it: one core each
+            os.environ.setdefault(name, "1")
+        self._context = multiprocessing.get_context("spawn")
+        self.workers = workers
+        self.executor = self._new()
+
+    def _new(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._context)
+
+    def submit(self, fn, *args):
+        return self.executor.submit(fn, *args)
+
+    def _processes(self) -> list:
+        return list((getattr(self.executor, "_processes", None) or {}).values())
+
+    def renew(self) -> str:
+        """A new pool for the broken one; returns how its processes ended, e.g. ``exit code -9
+        (SIGKILL: the system's out-of-memory killer?)``."""
+        codes = sorted({p.exitcode for p in self._processes() if p.exitcode not in (None, 0)})
+        self.close()
+        self.executor = self._new()
+        return "; ".join(_exit_text(c) for c in codes) or "exit code unknown"
+
+    def close(self) -> None:
+        processes = self._processes()
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+
+
+def _exit_text(code: int) -> str:
+    """A worker process's exit code in words."""
+    import signal
+
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"exit code {code} ({name}{': the out-of-memory killer?' if name == 'SIGKILL' else ''})"
+    return f"exit code {code}"
+
+
+def _died_record(point: Point, how: str, jobs: int, seconds: float) -> dict:
+    """The record of a point whose worker process died while computing it."""
+    return {"key": point.key, "status": "failed", "start": "", "jacobian_workers": int(jobs),
+            "point_wall_time_s": seconds,
+            "reason": f"the worker process computing it died ({how}); --retry-failed recomputes it"}
+
+
+def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1, capacity: int | None = None,
+                  task=solve_point) -> None:
     """Compute the walks' points on ``executor``: each point once its warm start is done, at most
     ``capacity`` at a time (None: every ready point, the executor queues them), the points with the
-    longest path still ahead first (:meth:`_ChainWalk.ready`; the critical path of the study)."""
+    longest path still ahead first (:meth:`_ChainWalk.ready`; the critical path of the study).
+
+    On the study's own pool (:class:`_LocalPool`) a worker process that dies breaks the pool and
+    every point in flight with it, and which one killed it is unknown: the pool is renewed, a point
+    that was alone in flight is recorded as failed (its reason: the death), and several are run
+    again one at a time (with all the cores) until each has finished or died alone.  ``task``
+    computes one point (:func:`solve_point`; tests give a stand-in)."""
     active = {}
+    suspects = []  # (walk, position, point, starts) in flight when a worker process died
+    renewable = hasattr(executor, "renew")
+
+    def submit(walk, position, point, starts, jobs):
+        future = executor.submit(task, params_dict, asdict(point), starts, jobs)
+        active[future] = (walk, position, point, starts, jobs, time.perf_counter())
 
     def submit_ready():
+        if suspects:
+            if not active:
+                submit(*suspects.pop(0), cores)
+            return
         ready = sorted((-left, k, position) for k, walk in enumerate(walks) for left, position in walk.ready())
         n_new = len(ready) if capacity is None else max(0, min(len(ready), capacity - len(active)))
         # the local pool's cores that the points in flight do not use go to the new points' Jacobians
         # (jacobian_workers; the result does not depend on it)
-        jobs = max(1, (cores - sum(used for *_, used in active.values())) // max(1, n_new))
+        jobs = max(1, (cores - sum(entry[4] for entry in active.values())) // max(1, n_new))
         for _, k, position in ready[:n_new]:
             point, starts = walks[k].take(position)
-            future = executor.submit(solve_point, params_dict, asdict(point), starts, jobs)
-            active[future] = (walks[k], position, point, jobs)
+            submit(walks[k], position, point, starts, jobs)
 
     submit_ready()
     while active:
         finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
+        broken = renewable and any(isinstance(f.exception(), BrokenProcessPool) for f in finished)
+        if broken:
+            cf.wait(list(active))  # a broken pool ends every future in flight
+            finished = list(active)
+        lost = []
         for future in finished:
-            walk, position, point, _ = active.pop(future)
-            record = _result(future, point.key)
-            _finish(walk, position, point, record, out, bar, order)
+            walk, position, point, starts, jobs, started = active.pop(future)
+            if broken and isinstance(future.exception(), BrokenProcessPool):
+                lost.append((walk, position, point, starts, jobs, started))
+                continue
+            _finish(walk, position, point, _result(future, point.key), out, bar, order)
+        if lost:
+            how = executor.renew()
+            if len(lost) == 1:
+                walk, position, point, _, jobs, started = lost[0]
+                _finish(walk, position, point, _died_record(point, how, jobs, time.perf_counter() - started),
+                        out, bar, order)
+            else:
+                suspects.extend(entry[:4] for entry in lost)
         submit_ready()
 
 
 def _result(future, key: str) -> dict:
     """A finished point's record; a failure of the executor (not of the point: solve_point returns
-    those) is a StudyError, and nothing is recorded, so that a re-run computes the point."""
+    those) is a StudyError, and nothing is recorded, so that a re-run computes the point -- except a
+    point whose Dask workers died (``KilledWorker``: Dask ran it on other workers and they died
+    too), which is recorded as failed."""
     try:
         return future.result()
     except Exception as exc:  # noqa: BLE001 - a dead worker process, a lost Dask worker, ...
         text = str(exc).strip()
+        first = text.splitlines()[0] if text else ""
+        if type(exc).__name__ == "KilledWorker":
+            return {"key": key, "status": "failed", "start": "",
+                    "reason": f"its Dask workers died while computing it (KilledWorker: {first[:300]}); "
+                              "--retry-failed recomputes it"}
         raise StudyError(f"the workers failed while computing {key} ({type(exc).__name__}: "
-                         f"{text.splitlines()[0] if text else ''}); the finished points are kept: re-run the "
+                         f"{first}); the finished points are kept: re-run the "
                          "same command to resume") from None
 
 

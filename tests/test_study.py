@@ -312,6 +312,66 @@ def test_the_scheduler_keeps_its_capacity_and_runs_the_longest_path_first(tmp_pa
                                                      ("rigid", 1.9, 2)]
 
 
+def test_a_dead_worker_is_recorded_against_its_point_and_the_study_goes_on(tmp_path):
+    """The study's own pool, a real worker death: the 2.1 m/s point SIGKILLs its worker while the
+    1.9 m/s point is in flight beside it.  Both are lost with the broken pool; the pool is renewed
+    and both run again one at a time (with both cores): 2.1 dies alone and is recorded as failed
+    with the death as its reason, 1.9 finishes; no exception reaches the caller."""
+    from dataclasses import asdict
+
+    from hzd_pin.study import _ChainWalk, _LocalPool, _run_parallel
+    from study_tasks import dies_at_2_1
+
+    params = StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.1:0.1"))
+    walks = [_ChainWalk(c, None, {}, tmp_path) for c in study_chains(params)]
+    for name in ("points", "gaits"):
+        (tmp_path / name).mkdir()
+
+    class Bar:
+        def set_postfix_str(self, *args, **kwargs):
+            pass
+
+        def update(self, n):
+            pass
+
+    pool = _LocalPool(2)
+    try:
+        _run_parallel(walks, asdict(params), tmp_path, Bar(), [p.key for p in study_points(params)], pool, cores=2,
+                      capacity=2, task=dies_at_2_1)
+    finally:
+        pool.close()
+    records = {r["speed"]: r for r in (json.loads(p.read_text()) for p in (tmp_path / "points").glob("*.json"))}
+    assert sorted(records) == [1.9, 2.0, 2.1]
+    assert records[2.0]["reason"] == "stand-in, 2 jobs"  # the first point alone on both cores
+    assert records[1.9]["reason"] == "stand-in, 2 jobs"  # run again alone after the death
+    assert records[2.1]["status"] == "failed"
+    assert records[2.1]["reason"].startswith("the worker process computing it died (exit code -9 (SIGKILL")
+    from hzd_pin.study import load_table
+
+    assert sorted(r["key"] for r in load_table(tmp_path)) == sorted(p.key for p in study_points(params))
+
+
+def test_a_point_whose_dask_workers_died_is_recorded_as_failed():
+    """Dask's KilledWorker (it ran the task on other workers and they died too) is the point's
+    failure, recorded; any other executor failure is a one-line StudyError (nothing recorded)."""
+    import concurrent.futures as cf
+    from types import SimpleNamespace
+
+    from distributed import KilledWorker
+
+    from hzd_pin.study import _result
+
+    future = cf.Future()
+    future.set_exception(KilledWorker("solve_point-abc", SimpleNamespace(address="tcp://127.0.0.1:8786"), 3))
+    record = _result(future, "rigid_L1_v2.000")
+    assert record["status"] == "failed" and record["key"] == "rigid_L1_v2.000"
+    assert record["reason"].startswith("its Dask workers died while computing it (KilledWorker")
+    future = cf.Future()
+    future.set_exception(OSError("connection lost\nmore"))
+    with pytest.raises(StudyError, match=r"computing rigid_L1_v2.000 \(OSError: connection lost\)"):
+        _result(future, "rigid_L1_v2.000")
+
+
 def test_chains_do_not_depend_on_the_workers():
     """The table of a study must not depend on where it ran: chains come from the parameters."""
     params = StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.8:2.4:0.1"), chain_length=3)
