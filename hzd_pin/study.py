@@ -267,6 +267,9 @@ def _read_seeds(params: StudyParameters) -> list:
     from .gait import load_gait
 
     folder = bundled_seeds() if params.seeds is None else (Path(params.seeds) if params.seeds else None)
+    if params.seeds and not folder.is_dir():
+        # (checked here, in the client: Dask workers never read the seeds)
+        raise StudyError(f"--seeds {params.seeds}: no such folder (give a folder of gait files, or '' for none)")
     if folder is None or not folder.is_dir():
         return []
     out = []

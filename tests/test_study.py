@@ -414,6 +414,7 @@ def test_scale_stiffness_scales_K_and_B_only():
     (["--ground", "rigid", "--speeds", "2.0", "--max-floquet", "a", "--out", "x"], "--max-floquet must be"),
     (["--ground", "rigid", "--speeds", "2.0", "--out", "/no/such/dir/x"], "does not exist"),
     (["--ground", "rigid", "--speeds", "2.0", "--scheduler", "udp://x", "--out", "x"], "--scheduler must be"),
+    (["--ground", "rigid", "--speeds", "2.0", "--seeds", "no_such_folder", "--out", "x"], "--seeds no_such_folder: no such"),
 ])
 def test_sweep_cli_errors_are_one_line(argv, message, tmp_path):
     proc = _cli("sweep", *argv, cwd=tmp_path)
