@@ -1247,9 +1247,19 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
 
     def jac_at(y):
         if state["jac_x"] is None or not np.array_equal(state["jac_x"], y):
+            if state["jac_x"] is not None and opts.method == "SLSQP":
+                report(y)  # SLSQP asks for derivatives only at the point its line search accepted
             g, Je, Ji = problem.jacobians(y * S)
             state["jac_x"], state["jac"] = y.copy(), (g * S, Je * S, Ji * S)
         return state["jac"]
+
+    def report(y):
+        """``progress`` of an accepted iterate (SLSQP's callback sees the first trial point of each
+        iteration instead: its full QP step, before the line search cuts it back)."""
+        if progress is not None:
+            out = problem.evaluate(y * S)
+            progress({"iteration": state["iteration"], "cot": out["cot"], "violation": _max_violation(out),
+                      "max_abs": float(out.get("max_abs", np.nan)), "time": time.perf_counter() - t0})
 
     # (OptimizationOptions.objective_scale; trust-constr unscaled: not measured with a scale)
     c = opts.objective_scale if opts.method == "SLSQP" else 1.0
@@ -1268,13 +1278,19 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
     best_history = []  # best["cot"] after each iteration
 
     def callback(*args):
+        # SLSQP (scipy's loop) calls this once per iteration at its first trial point -- the full QP
+        # step, which the line search may then cut back -- and trust-constr at its accepted iterate.
+        # The stops below judge those points (the divergence stop: the full steps keep landing far
+        # outside, SLSQP's linearisation is wrong there and its line search creeps; measured on the
+        # warm start 2.1 -> 2.0 m/s, 7 trial points at violation ~8 while the accepted point stayed at
+        # CoT 0.17501, violation 6e-4); the best iterate is any evaluated point.  Progress reports
+        # accepted iterates (report(), from jac_at for SLSQP)
         state["iteration"] += 1
         y = args[0]
         out = problem.evaluate(y * S)
         viol = _max_violation(out)
-        if progress is not None:
-            progress({"iteration": state["iteration"], "cot": out["cot"], "violation": viol,
-                      "max_abs": float(out.get("max_abs", np.nan)), "time": time.perf_counter() - t0})
+        if opts.method != "SLSQP":
+            report(y)
         history.append((out["cot"], viol))
         if viol <= BEST_VIOLATION and out["cot"] < best["cot"]:
             best.update(cot=out["cot"], y=np.array(y, dtype=float))
@@ -1335,9 +1351,11 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
 # ------------------------------------------------------------- orchestration
 def decision_vector_from_gait(problem: GaitProblem, gait) -> np.ndarray:
     """Warm start: x_opt from a gait file's parameters (any speed; the other ground too)."""
-    p = gait.parameters
-    return _convert(problem, p["alpha_ssp"], p["alpha_flight"], p["z_ssp_plus"], p["z_flight_plus"], gait.t_ssp,
-                    gait.t_flight, p["xi_ssp"], p["xi_flight"])
+    from .gait import controller_parameters
+
+    p = controller_parameters(gait)
+    return _convert(problem, p.alpha_ssp, p.alpha_flight, p.z_ssp_plus, p.z_flight_plus, gait.t_ssp, gait.t_flight,
+                    p.xi_ssp, p.xi_flight)
 
 
 def _convert(problem: GaitProblem, alpha_s, alpha_f, z_s, z_f, t_s, t_f, xi_s, xi_f) -> np.ndarray:

@@ -504,6 +504,41 @@ def test_objective_scale_multiplies_what_slsqp_sees_and_nothing_else(robot, monk
     assert cot100 == cot1 == pytest.approx(f1, rel=1e-12)
 
 
+def test_slsqp_progress_reports_accepted_iterates_not_trial_points(robot, monkeypatch):
+    """scipy's SLSQP calls its callback at the first trial point of each iteration (the full QP
+    step, which its line search may then cut back) and asks for derivatives only at the point it
+    accepted: the progress lines are the accepted iterates (measured: trial points at violation ~8
+    printed while the accepted point stayed at 6e-4)."""
+    import hzd_pin.optimization as optimization
+    from hzd_pin.gait import load_gait
+    from scipy.optimize import OptimizeResult
+
+    problem = GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions())
+    x0 = optimization.decision_vector_from_gait(problem, load_gait(BUNDLED / "rigid_2.0.json"))  # feasible
+    S = problem.x_scale
+    start, accepted, trial = x0 / S + 1e-9, x0 / S, x0 / S + 0.3
+    n_eq, n_in = problem.sizes
+    monkeypatch.setattr(problem, "jacobians", lambda x, base=None: (np.zeros(x.size), np.zeros((n_eq, x.size)),
+                                                                    np.zeros((n_in, x.size))))
+
+    def fake_minimize(fun, y0, method, jac, constraints, callback, **kwargs):
+        jac(start)  # SLSQP's start
+        fun(trial), constraints[0]["fun"](trial), constraints[1]["fun"](trial)
+        callback(trial)  # iteration 1: its full step
+        fun(accepted), constraints[1]["fun"](accepted)  # the line search's shorter step, accepted
+        jac(accepted)
+        return OptimizeResult(x=accepted, message="fake", status=0, success=True)
+
+    monkeypatch.setattr(optimization, "minimize", fake_minimize)
+    infos = []
+    optimization._optimize_once(problem, x0, infos.append, 1, 0)
+    lines = [info for info in infos if "iteration" in info]
+    assert [info["iteration"] for info in lines] == [1]
+    good, bad = problem.evaluate(accepted * S), problem.evaluate(trial * S)
+    assert lines[0]["cot"] == good["cot"] != bad["cot"]
+    assert lines[0]["violation"] == optimization._max_violation(good) < 1e-4 < optimization._max_violation(bad)
+
+
 def test_solve_records_every_stage_of_a_cold_compliant_start(robot, monkeypatch):
     """The pipeline's record: the rigid homotopy's stage, stage 1 (free), stage 2 (bounded), in
     order, with their own iteration counts; the total wall time covers them all.  The optimizer
