@@ -85,12 +85,14 @@ def parse_speeds(text: str) -> tuple[float, ...]:
                 raise StudyError(f"--speeds {text}: {n} speeds; at most {MAX_POINTS}")
             values = [round(start + k * step, 10) for k in range(n)]
         else:
-            values = [float(v) for v in text.split(",") if v.strip()]
+            values = [float(v) for v in text.split(",")]  # an empty item ("2,,3") is a typo: refused
     except ValueError:
         raise StudyError(f"--speeds must be START:STOP:STEP (STEP > 0, STOP >= START) or a comma list, got {text!r}") \
             from None
     if not values:
         raise StudyError(f"--speeds {text!r} gives no speed")
+    if len(set(values)) < len(values):
+        raise StudyError(f"--speeds {text!r} repeats a speed")
     return tuple(values)
 
 
@@ -762,13 +764,24 @@ class _LocalPool:
     def _processes(self) -> list:
         return list((getattr(self.executor, "_processes", None) or {}).values())
 
-    def renew(self) -> str:
-        """A new pool for the broken one; returns how its processes ended, e.g. ``exit code -9
-        (SIGKILL: the system's out-of-memory killer?)``."""
-        codes = sorted({p.exitcode for p in self._processes() if p.exitcode not in (None, 0)})
+    def renew(self) -> tuple[str, bool]:
+        """A new pool for the broken one; returns how its processes died, e.g. ``exit code -9
+        (SIGKILL: the out-of-memory killer?)``, and whether by a signal (not by an error of their own:
+        exit code > 0, e.g. a worker that cannot import hzd-pin -- every point would die alike)."""
+        import signal
+
+        processes = self._processes()
+        # the pool's own thread reaps them too: a poll that loses that race sees no exit code until
+        # the thread (waiting for the GIL) has stored it -- so poll, releasing the GIL, for up to 2 s
+        deadline = time.monotonic() + 2.0
+        while any(p.exitcode is None for p in processes) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        codes = sorted({p.exitcode for p in processes if p.exitcode not in (None, 0)})
+        # the broken pool SIGTERMs the survivors: those are not the death
+        deaths = [c for c in codes if c != -signal.SIGTERM] or codes
         self.close()
         self.executor = self._new()
-        return "; ".join(_exit_text(c) for c in codes) or "exit code unknown"
+        return "; ".join(_exit_text(c) for c in deaths) or "exit code unknown", any(c < 0 for c in deaths)
 
     def close(self) -> None:
         processes = self._processes()
@@ -806,20 +819,30 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
     On the study's own pool (:class:`_LocalPool`) a worker process that dies breaks the pool and
     every point in flight with it, and which one killed it is unknown: the pool is renewed, a point
     that was alone in flight is recorded as failed (its reason: the death), and several are run
-    again one at a time (with all the cores) until each has finished or died alone.  ``task``
-    computes one point (:func:`solve_point`; tests give a stand-in)."""
+    again one at a time (each with its Jacobian processes as before: a point that ran out of memory
+    gets no more) until each has finished or died alone.  A worker that exits by an error of its
+    own (exit code > 0, not a signal) would kill every point alike: that stops the study
+    (:class:`StudyError`).  ``task`` computes one point (:func:`solve_point`; tests give a stand-in)."""
     active = {}
-    suspects = []  # (walk, position, point, starts) in flight when a worker process died
+    suspects = []  # (walk, position, point, starts, jobs) in flight when a worker process died
     renewable = hasattr(executor, "renew")
 
     def submit(walk, position, point, starts, jobs):
-        future = executor.submit(task, params_dict, asdict(point), starts, jobs)
+        try:
+            future = executor.submit(task, params_dict, asdict(point), starts, jobs)
+        except BrokenProcessPool:  # a worker died since the last wait: the points in flight are lost too
+            if not renewable:
+                raise
+            suspects.append((walk, position, point, starts, jobs))
+            if not active:  # no future left on this pool to report the death: renew it here
+                executor.renew()
+            return
         active[future] = (walk, position, point, starts, jobs, time.perf_counter())
 
     def submit_ready():
         if suspects:
             if not active:
-                submit(*suspects.pop(0), cores)
+                submit(*suspects.pop(0))
             return
         ready = sorted((-left, k, position) for k, walk in enumerate(walks) for left, position in walk.ready())
         n_new = len(ready) if capacity is None else max(0, min(len(ready), capacity - len(active)))
@@ -829,6 +852,8 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
         for _, k, position in ready[:n_new]:
             point, starts = walks[k].take(position)
             submit(walks[k], position, point, starts, jobs)
+        if suspects and not active:  # the pool broke at a submit above, with nothing in flight
+            submit(*suspects.pop(0))
 
     submit_ready()
     while active:
@@ -845,13 +870,17 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
                 continue
             _finish(walk, position, point, _result(future, point.key), out, bar, order)
         if lost:
-            how = executor.renew()
+            how, by_signal = executor.renew()
+            if not by_signal:
+                raise StudyError(f"a worker process exited ({how}) while computing "
+                                 f"{', '.join(entry[2].key for entry in lost)}; the finished points are kept: "
+                                 "re-run the same command to resume")
             if len(lost) == 1:
                 walk, position, point, _, jobs, started = lost[0]
                 _finish(walk, position, point, _died_record(point, how, jobs, time.perf_counter() - started),
                         out, bar, order)
             else:
-                suspects.extend(entry[:4] for entry in lost)
+                suspects.extend(entry[:5] for entry in lost)
         submit_ready()
 
 

@@ -181,7 +181,7 @@ def test_dominated_points_need_a_feasible_better_gait():
 def test_parse_speeds():
     assert parse_speeds("1.8:3.3:0.1") == tuple(round(1.8 + 0.1 * k, 10) for k in range(16))
     assert parse_speeds("2.0, 2.5") == (2.0, 2.5)
-    for bad in ("3:2:0.1", "1:2:0", "a:b:c", ""):
+    for bad in ("3:2:0.1", "1:2:0", "a:b:c", "", "2,,3", "2.0,", "2,2.0"):
         with pytest.raises(StudyError):
             parse_speeds(bad)
 
@@ -312,18 +312,22 @@ def test_the_scheduler_keeps_its_capacity_and_runs_the_longest_path_first(tmp_pa
                                                      ("rigid", 1.9, 2)]
 
 
-def test_a_dead_worker_is_recorded_against_its_point_and_the_study_goes_on(tmp_path):
-    """The study's own pool, a real worker death: the 2.1 m/s point SIGKILLs its worker while the
-    1.9 m/s point is in flight beside it.  Both are lost with the broken pool; the pool is renewed
-    and both run again one at a time (with both cores): 2.1 dies alone and is recorded as failed
-    with the death as its reason, 1.9 finishes; no exception reaches the caller."""
+def test_a_dead_worker_is_recorded_against_its_point_and_the_study_goes_on(tmp_path, monkeypatch):
+    """The study's own pool, a real worker death: the rigid point SIGKILLs its worker while the peat
+    point runs beside it (two one-point chains).  Both are lost with the broken pool; the pool is
+    renewed and both run again, one at a time: the rigid one dies alone and is recorded as failed
+    with the death as its reason, the peat one finishes; no exception reaches the caller."""
     from dataclasses import asdict
 
-    from hzd_pin.study import _ChainWalk, _LocalPool, _run_parallel
-    from study_tasks import dies_at_2_1
+    from hzd_pin.study import _ChainWalk, _LocalPool, _run_parallel, load_table
+    from study_tasks import LOG, rigid_dies
 
-    params = StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.9:2.1:0.1"))
+    log = tmp_path / "runs.log"
+    log.write_text("")
+    monkeypatch.setenv(LOG, str(log))  # inherited by the pool's workers, spawned below
+    params = StudyParameters(grounds=("rigid", "peat"), speeds=(2.0,), seeds="")
     walks = [_ChainWalk(c, None, {}, tmp_path) for c in study_chains(params)]
+    assert len(walks) == 2
     for name in ("points", "gaits"):
         (tmp_path / name).mkdir()
 
@@ -337,18 +341,96 @@ def test_a_dead_worker_is_recorded_against_its_point_and_the_study_goes_on(tmp_p
     pool = _LocalPool(2)
     try:
         _run_parallel(walks, asdict(params), tmp_path, Bar(), [p.key for p in study_points(params)], pool, cores=2,
-                      capacity=2, task=dies_at_2_1)
+                      capacity=2, task=rigid_dies)
     finally:
         pool.close()
-    records = {r["speed"]: r for r in (json.loads(p.read_text()) for p in (tmp_path / "points").glob("*.json"))}
-    assert sorted(records) == [1.9, 2.0, 2.1]
-    assert records[2.0]["reason"] == "stand-in, 2 jobs"  # the first point alone on both cores
-    assert records[1.9]["reason"] == "stand-in, 2 jobs"  # run again alone after the death
-    assert records[2.1]["status"] == "failed"
-    assert records[2.1]["reason"].startswith("the worker process computing it died (exit code -9 (SIGKILL")
-    from hzd_pin.study import load_table
+    runs = [line.split() for line in log.read_text().splitlines()]
+    times = {(g, what): [float(t) for g2, w2, t in runs if (g2, w2) == (g, what)] for g in ("rigid", "peat")
+             for what in ("start", "end")}
+    records = {r["ground"]: r for r in load_table(tmp_path)}
+    assert records["rigid"]["status"] == "failed" and times["rigid", "end"] == []
+    assert records["rigid"]["reason"].startswith("the worker process computing it died (exit code -9 (SIGKILL")
+    assert records["peat"]["reason"] == "stand-in, 1 jobs" and len(times["peat", "end"]) == 1
+    # CPython's pool notices a death at once, or (a worker spawned after its manager thread began to
+    # wait) only with the next result: then the peat point has finished, and the rigid one died
+    # alone.  Else both were lost and ran again, one at a time
+    if len(times["rigid", "start"]) == 2:
+        assert len(times["peat", "start"]) == 2
+        rigid_again, peat_again, peat_end = times["rigid", "start"][1], times["peat", "start"][1], times["peat", "end"][0]
+        assert not peat_again <= rigid_again <= peat_end
+    else:
+        assert len(times["rigid", "start"]) == len(times["peat", "start"]) == 1
 
-    assert sorted(r["key"] for r in load_table(tmp_path)) == sorted(p.key for p in study_points(params))
+
+def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
+    """_run_parallel's rule on a stand-in pool (deterministic): two points lost with the broken pool
+    run again alone, each with its own Jacobian processes; the one that breaks it again alone is
+    recorded as failed with the death, the other finishes; a worker that exits by an error of its
+    own (exit code > 0) stops the study instead."""
+    import concurrent.futures as cf
+    from concurrent.futures.process import BrokenProcessPool
+    from dataclasses import asdict
+
+    from hzd_pin.study import Point, _ChainWalk, _run_parallel, load_table
+
+    params = StudyParameters(grounds=("rigid", "peat"), speeds=(2.0,), seeds="")
+
+    class Bar:
+        def set_postfix_str(self, *args, **kwargs):
+            pass
+
+        def update(self, n):
+            pass
+
+    def run(folder, by_signal):
+        walks = [_ChainWalk(c, None, {}, folder) for c in study_chains(params)]
+        for name in ("points", "gaits"):
+            (folder / name).mkdir(parents=True)
+        pending, log = [], []
+
+        class Pool:
+            renewed = 0
+
+            def submit(self, fn, params_dict, point, starts, jobs):
+                future = cf.Future()
+                pending.append((future, Point(**point)))
+                log.append((point["ground"], len(pending), jobs, self.renewed))
+                return future
+
+            def renew(self):
+                self.renewed += 1
+                return "exit code -9 (SIGKILL: the out-of-memory killer?)" if by_signal else "exit code 1", by_signal
+
+        real_wait = cf.wait
+
+        def outcome(futures, return_when=cf.ALL_COMPLETED):
+            # the rigid point kills its worker: every point in flight with it is lost
+            dying = any(point.ground == "rigid" for _, point in pending)
+            for future, point in pending:
+                if dying:
+                    future.set_exception(BrokenProcessPool("a process terminated abruptly"))
+                else:
+                    future.set_result({"key": point.key, "status": "failed", "reason": "stand-in"})
+            pending.clear()
+            return real_wait(futures, return_when=return_when)
+
+        cf.wait = outcome
+        try:
+            _run_parallel(walks, asdict(params), folder, Bar(), [p.key for p in study_points(params)], Pool(),
+                          cores=2, capacity=2)
+        finally:
+            cf.wait = real_wait
+        return log, {r["ground"]: r for r in load_table(folder)}
+
+    log, records = run(tmp_path / "signal", True)
+    # both at once (1 Jacobian process each), then, after the renewal, one at a time with theirs
+    assert log == [("rigid", 1, 1, 0), ("peat", 2, 1, 0), ("rigid", 1, 1, 1), ("peat", 1, 1, 2)]
+    assert records["rigid"]["reason"] == ("the worker process computing it died (exit code -9 (SIGKILL: the "
+                                          "out-of-memory killer?)); --retry-failed recomputes it")
+    assert records["peat"]["reason"] == "stand-in"
+    with pytest.raises(StudyError, match=r"a worker process exited \(exit code 1\) while computing "
+                                         r"rigid_L1_v2.000, peat_k1_L1_v2.000"):
+        run(tmp_path / "error", False)
 
 
 def test_a_point_whose_dask_workers_died_is_recorded_as_failed():
