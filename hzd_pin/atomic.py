@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .errors import OutputError
 
-__all__ = ["atomic_path", "atomic_open", "NEW_FILE_MODE"]
+__all__ = ["atomic_path", "atomic_open", "check_output_path", "NEW_FILE_MODE"]
 
 NEW_FILE_MODE = 0o666  # before the umask, like open(): a new file is readable by others
 
@@ -29,6 +29,17 @@ def _mode_for(path: Path) -> int:
     return NEW_FILE_MODE & ~umask
 
 
+def check_output_path(path) -> Path:
+    """``path`` as a Path if a file can be written there: its directory exists and it is not a
+    directory itself (else :class:`OutputError`).  Commands call it before any work."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise OutputError(f"cannot write {path}: directory {path.parent} does not exist")
+    if path.is_dir():
+        raise OutputError(f"cannot write {path}: it is a directory")
+    return path
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path next to ``path``; on success move it onto ``path``.
@@ -36,11 +47,7 @@ def atomic_path(path):
     For writers that take a file name (``Figure.savefig``).  Raises :class:`OutputError`
     when the directory does not exist or ``path`` is a directory.
     """
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise OutputError(f"cannot write {path}: directory {path.parent} does not exist")
-    if path.is_dir():
-        raise OutputError(f"cannot write {path}: it is a directory")
+    path = check_output_path(path)
     mode = _mode_for(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)

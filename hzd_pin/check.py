@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from .energy import step_energy
-from .gait import check_urdf_matches, load_gait, resolve_urdf_path, verify_gait_physics
+from .errors import GaitFormatError
+from .gait import check_urdf_matches, controller_parameters, load_gait, resolve_urdf_path, verify_gait_physics
 from .gait_builder import cost_of_transport
 from .ground import ground_from_dict
 from .optimization import (GAIT_FILE_RTOL, GaitProblem, OptimizationOptions, _constraint_names,
@@ -46,10 +47,24 @@ def problem_of_gait(gait, step: StepOptions | None = None, **options) -> GaitPro
     robot = FiveLinkRobot(resolve_urdf_path(gait))
     check_urdf_matches(gait, robot)
     ground = ground_from_dict(gait.ground, name=gait.ground.get("kind", "ground"))
-    options = OptimizationOptions(max_floquet=gait.solver.get("max_floquet"),
-                                  swing_clearance=gait.solver.get("swing_clearance_m", 0.0),
-                                  min_flight_time=gait.solver.get("min_flight_time_s", 0.0), **options)
-    return GaitProblem(robot, ground, gait.speed, options if step is None else replace(options, step=step))
+    options = OptimizationOptions(max_floquet=_solver_number(gait, "max_floquet", None),
+                                  swing_clearance=_solver_number(gait, "swing_clearance_m", 0.0),
+                                  min_flight_time=_solver_number(gait, "min_flight_time_s", 0.0), **options)
+    try:
+        return GaitProblem(robot, ground, gait.speed, options if step is None else replace(options, step=step))
+    except ValueError as exc:  # an out-of-range speed or bound
+        raise GaitFormatError(f"the gait's optimization problem: {exc}") from None
+
+
+def _solver_number(gait, key: str, default):
+    """A number of the gait's ``solver`` record (``max_floquet`` may be null: no bound)."""
+    value = gait.solver.get(key, default)
+    if value is None and key == "max_floquet":
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise GaitFormatError(f"'solver.{key}' must be a number{' or null' if key == 'max_floquet' else ''}, "
+                              f"got {value!r}")
+    return float(value)
 
 
 def check_gait(path) -> dict:
@@ -68,15 +83,15 @@ def check_gait(path) -> dict:
             margins[_group(name)] = min(margins.get(_group(name), np.inf), float(value))
         for name, value in zip(names_in, out["ineq"]):
             margins[_group(name)] = min(margins.get(_group(name), np.inf), float(value))
-    p = gait.parameters
-    run = HybridRunner(robot, p["alpha_ssp"], p["alpha_flight"], p["xi_ssp"], p["xi_flight"], ground,
+    p = controller_parameters(gait)
+    run = HybridRunner(robot, p.alpha_ssp, p.alpha_flight, p.xi_ssp, p.xi_flight, ground,
                        problem.options.step)  # the controller exactly as the file stores it
     L = problem.layout
     z_s = x[L.z_ssp]
     lines, failures = [], []
     report = {"file": str(path), "ground": ground.kind, "speed": gait.speed}
     derived = np.concatenate(problem.normalisation(x))
-    stored = np.concatenate([p["xi_ssp"], p["xi_flight"]])
+    stored = np.concatenate([p.xi_ssp, p.xi_flight])
     if np.abs(derived - stored).max() > NORMALISATION_TOL:
         failures.append("the file's phase normalisation xi differs from the one its initial states imply "
                         f"({np.abs(derived - stored).max():.2e} m): not an optimized gait of eq. (24)")

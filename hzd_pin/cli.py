@@ -12,13 +12,14 @@ import argparse
 import json
 import os
 import sys
-from pathlib import Path
 
 from . import __version__
+from .atomic import check_output_path
 from .errors import HzdPinError
 
 EXIT_USAGE = 2  # bad input: file, parameter, format
 EXIT_INTERNAL = 3  # a bug: please report
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a command whose output pipe closed
 
 
 # ----------------------------------------------------------------------- info
@@ -115,9 +116,9 @@ def _cmd_optimize(args) -> int:
     if not args.max_floquet > 0:
         raise HzdPinError(f"--max-floquet must be > 0 (inf: no stability constraint), got {args.max_floquet}")
     max_floquet = None if args.max_floquet == float("inf") else args.max_floquet
-    out = Path(args.output)
-    if not out.parent.is_dir():
-        raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
+    out = check_output_path(args.output)
+    if not 1 <= args.max_iterations <= 10000:
+        raise HzdPinError(f"--max-iterations must be in [1, 10000], got {args.max_iterations}")
     robot = FiveLinkRobot(args.urdf)
 
     def progress(info):
@@ -181,9 +182,7 @@ def _cmd_polish(args) -> int:
     from .check import check_loaded_gait, polish_gait
     from .gait import load_gait, save_gait
 
-    out = Path(args.output)
-    if not out.parent.is_dir():
-        raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
+    out = check_output_path(args.output)
     gait = polish_gait(load_gait(args.gait))
     report = check_loaded_gait(gait)
     if not report["passed"]:
@@ -295,6 +294,10 @@ def main(argv=None) -> int:
     except HzdPinError as exc:
         print(f"hzd-pin: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # the reader of stdout went away (`hzd-pin info | head -1`): not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second BrokenPipeError when Python flushes stdout at exit
+        return EXIT_BROKEN_PIPE
     except OSError as exc:  # a file the user named cannot be read or written
         print(f"hzd-pin: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_USAGE

@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import math
 import time
-from pathlib import Path
 
+from .atomic import check_output_path
 from .errors import HzdPinError
 
 __all__ = ["EXIT_FELL", "register"]
@@ -65,12 +65,10 @@ def _check_args(args) -> None:
             raise HzdPinError(f"--{name} must be a finite number > 0, got {value}")
     if args.torque_limit is not None and not (math.isfinite(args.torque_limit) and args.torque_limit > 0):
         raise HzdPinError(f"--torque-limit must be a finite number > 0 N m, got {args.torque_limit}")
+    if args.seed < 0:
+        raise HzdPinError(f"--seed must be an integer >= 0, got {args.seed}")
     if args.output is not None:
-        out = Path(args.output)
-        if not out.parent.is_dir():
-            raise HzdPinError(f"cannot write {out}: directory {out.parent} does not exist")
-        if out.is_dir():
-            raise HzdPinError(f"cannot write {out}: it is a directory")
+        check_output_path(args.output)
 
 
 def _json_number(x):

@@ -17,25 +17,24 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .atomic import check_output_path
 from .errors import HzdPinError, OutputError
 
 __all__ = ["register", "PLOT_GAIT_STEPS"]
 
+MAX_REPLAY_STEPS = 200  # steps of one replay scene (~1.1 MB of memory each)
 PLOT_GAIT_STEPS = 2  # a gait's orbit in the phase portraits: one period of each physical leg
 
 
 def _cmd_replay(args) -> int:
     from .replay import ReplayOptions, export_html, load_run, serve_replay
 
-    if args.steps is not None and args.steps < 1:
-        raise HzdPinError(f"--steps must be >= 1, got {args.steps}")
+    if args.steps is not None and not 1 <= args.steps <= MAX_REPLAY_STEPS:
+        # (memory: ~1.1 MB per step in the scene, measured 1.1 GB for 1000 steps)
+        raise HzdPinError(f"--steps must be in [1, {MAX_REPLAY_STEPS}], got {args.steps}")
     options = ReplayOptions(speed_factor=args.speed_factor)  # validates the factor (> 0, finite)
     if args.html is not None:
-        html = Path(args.html)
-        if not html.parent.is_dir():
-            raise OutputError(f"cannot write {html}: directory {html.parent} does not exist")
-        if html.is_dir():
-            raise OutputError(f"cannot write {html}: it is a directory")
+        check_output_path(args.html)
     run, robot = load_run(args.input, args.steps)
     if args.html is None:
         serve_replay(run, robot, options)  # until Ctrl-C

@@ -40,7 +40,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -49,6 +49,8 @@ from .errors import GaitFormatError, GroundModelError
 from .ground import ground_from_dict
 
 __all__ = [
+    "ControllerParameters",
+    "controller_parameters",
     "FORMAT",
     "VERSION",
     "PHASES",
@@ -445,6 +447,63 @@ def _check_floquet(floquet: dict) -> None:
         raise GaitFormatError(f"'floquet.method' must be a string, got {floquet['method']!r}")
 
 
+class ControllerParameters(NamedTuple):
+    """The ``parameters`` of a gait file that rebuild its controller and orbit, checked
+    (:func:`controller_parameters`): Bézier coefficients (4, 7) and phase normalisation (2,) of
+    each phase, the initial zero-dynamics states (SSP: 6, or 2 on rigid ground; flight: 6)."""
+
+    alpha_ssp: np.ndarray
+    alpha_flight: np.ndarray
+    xi_ssp: np.ndarray
+    xi_flight: np.ndarray
+    z_ssp_plus: np.ndarray
+    z_flight_plus: np.ndarray
+
+
+BEZIER_DEGREE = 6  # of the virtual constraints: 7 coefficients per output
+
+
+def _parameter_array(parameters: Mapping, key: str, shape: tuple) -> np.ndarray:
+    value = parameters[key]
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise GaitFormatError(f"'parameters.{key}' must be an array of numbers of shape {shape}") from None
+    if arr.shape != shape:
+        raise GaitFormatError(f"'parameters.{key}' has shape {arr.shape}; expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise GaitFormatError(f"'parameters.{key}' is not finite (JSON has no NaN/inf)")
+    return arr
+
+
+def controller_parameters(gait: Gait) -> ControllerParameters:
+    """The controller's parameters of a gait file (GAIT_FORMAT.md's ``parameters``, written by
+    :func:`hzd_pin.gait_builder.gait_parameters`) as arrays of the shapes they must have, and
+    each phase normalisation a valid virtual constraint's (a span of at least MIN_PHASE_SPAN); else a one-line
+    :class:`GaitFormatError` naming the key.  (The :class:`Gait` container keeps ``parameters``
+    whole and free-form; every command that rebuilds the controller reads it through here.)"""
+    from .virtual_constraints import VirtualConstraint
+
+    p = gait.parameters
+    keys = ControllerParameters._fields
+    missing = [k for k in keys if k not in p]
+    if missing:
+        raise GaitFormatError(f"'parameters' lacks {', '.join(missing)}: cannot rebuild the controller")
+    degree = p.get("bezier_degree", BEZIER_DEGREE)
+    if degree != BEZIER_DEGREE or isinstance(degree, bool):
+        raise GaitFormatError(f"'parameters.bezier_degree' is {degree!r}; this hzd-pin uses degree {BEZIER_DEGREE}")
+    n_ssp = 2 if gait.ground.get("kind") == "rigid" else 6
+    shapes = {"alpha_ssp": (4, BEZIER_DEGREE + 1), "alpha_flight": (4, BEZIER_DEGREE + 1), "xi_ssp": (2,),
+              "xi_flight": (2,), "z_ssp_plus": (n_ssp,), "z_flight_plus": (6,)}
+    out = ControllerParameters(*(_parameter_array(p, k, shapes[k]) for k in keys))
+    for phase in ("ssp", "flight"):
+        try:
+            VirtualConstraint(getattr(out, f"alpha_{phase}"), *getattr(out, f"xi_{phase}"))
+        except ValueError as exc:
+            raise GaitFormatError(f"'parameters.xi_{phase}': {exc}") from None
+    return out
+
+
 def _missing_message(keys) -> str:
     label = "key" if len(keys) == 1 else "keys"
     return f"missing {label} {', '.join(repr(k) for k in keys)} (required by {FORMAT} version {VERSION})"
@@ -750,7 +809,10 @@ def robot_record(robot, stance_foot: str = "foot1", project_root=None) -> dict:
 
 
 def resolve_urdf_path(gait: Gait, project_root=None) -> Path:
-    """Where the gait's URDF is: ``robot.urdf`` joined to ``project_root`` unless absolute.
+    """Where the gait's URDF is: ``robot.urdf`` if absolute, else joined to ``project_root``
+    (default: the repository root of a checkout) -- or, when not there, to the installed package
+    (which ships the bundled robot as ``hzd_pin/robot/``: a non-editable install has no
+    repository root).  :func:`check_urdf_matches` then compares the file's SHA-256.
 
     Raises
     ------
@@ -759,13 +821,13 @@ def resolve_urdf_path(gait: Gait, project_root=None) -> Path:
     """
     path = Path(gait.robot["urdf"])
     root = Path(_default_project_root() if project_root is None else project_root)
-    full = path if path.is_absolute() else root / path
-    if not full.is_file():
-        raise GaitFormatError(
-            f"the gait's URDF {gait.robot['urdf']} is not found (looked for {full}); "
-            f"pass the project root it is relative to, or the robot"
-        )
-    return full
+    candidates = [path] if path.is_absolute() else [root / path, Path(__file__).resolve().parent / path]
+    for full in candidates:
+        if full.is_file():
+            return full
+    raise GaitFormatError(
+        f"the gait's URDF {gait.robot['urdf']} is not found (looked for {' and '.join(map(str, candidates))}); "
+        "put that file there, or write its absolute path into the gait file's robot.urdf")
 
 
 def check_urdf_matches(gait: Gait, robot) -> None:

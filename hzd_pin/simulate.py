@@ -88,8 +88,8 @@ import pinocchio as pin
 from scipy.linalg.lapack import dgesv
 
 from .atomic import atomic_open
-from .errors import GaitFormatError, HzdPinError, SimulationFormatError
-from .gait import Gait, check_urdf_matches, gait_to_dict, resolve_urdf_path
+from .errors import HzdPinError, SimulationFormatError
+from .gait import Gait, check_urdf_matches, controller_parameters, gait_to_dict, resolve_urdf_path
 from .ground import CompliantGround, ground_from_dict
 from .robot import GRAVITY, FiveLinkRobot
 from .step import GUARD_MASK, METHODS, TOUCHDOWN_TOLERANCE, budgeted_solve_ivp, check_evaluation_budget, first_stepped_over
@@ -919,20 +919,6 @@ def initial_state(gait: Gait, robot: FiveLinkRobot, perturb: float = 0.0, seed: 
     return q, v, u
 
 
-def _controller_parameters(gait: Gait):
-    p = gait.parameters
-    missing = [k for k in ("alpha_ssp", "alpha_flight", "xi_ssp", "xi_flight") if k not in p]
-    if missing:
-        raise GaitFormatError(f"gait parameters lack {', '.join(missing)}: cannot rebuild the controller")
-    try:
-        out = [np.asarray(p[k], float) for k in ("alpha_ssp", "alpha_flight", "xi_ssp", "xi_flight")]
-        VirtualConstraint(out[0], *out[2])
-        VirtualConstraint(out[1], *out[3])
-    except (ValueError, TypeError) as exc:
-        raise GaitFormatError(f"gait parameters do not define a controller: {exc}") from None
-    return out
-
-
 def simulate(gait: Gait, n_steps: int = 10, perturb: float = 0.0, seed: int = 0,
              options: SimulationOptions = SimulationOptions(), project_root=None) -> Simulation:
     """Closed-loop simulation of ``n_steps`` steps of a gait file's controller.
@@ -957,7 +943,7 @@ def simulate(gait: Gait, n_steps: int = 10, perturb: float = 0.0, seed: int = 0,
     robot = FiveLinkRobot(urdf)
     check_urdf_matches(gait, robot)
     ground = ground_from_dict(gait.ground, name=gait.ground.get("kind", "ground"))
-    alpha_s, alpha_f, xi_s, xi_f = _controller_parameters(gait)
+    alpha_s, alpha_f, xi_s, xi_f = controller_parameters(gait)[:4]
     loop = ClosedLoop(robot, alpha_s, alpha_f, xi_s, xi_f, ground, options)
     section = OrbitSection.from_gait(gait, robot)
     q0, v0, _ = initial_state(gait, robot, perturb, seed)

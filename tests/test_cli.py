@@ -3,10 +3,13 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from hzd_pin.cli import EXIT_USAGE, main
+
+GAITS = Path(__file__).resolve().parent.parent / "gaits"
 
 
 def run(*argv):
@@ -108,9 +111,19 @@ def test_ground_fit_writes_readable_files(tmp_path):
         (["optimize", "--ground", "rigid", "--speed", "2", "--jobs", "0", "-o", "g.json"], "--jobs must be in [1, 64]"),
         (["optimize", "--ground", "rigid", "--speed", "2", "--objective-scale", "0", "-o", "g.json"],
          "--objective-scale must be in [1e-3, 1e4]"),
+        (["optimize", "--ground", "rigid", "--speed", "2", "--max-iterations", "0", "-o", "g.json"],
+         "--max-iterations must be in [1, 10000]"),
+        (["optimize", "--ground", "rigid", "--speed", "2", "-o", "."], "it is a directory"),
+        (["polish", str(GAITS / "rigid_2.0.json"), "-o", "."], "it is a directory"),
+        (["simulate", str(GAITS / "rigid_2.0.json"), "--seed", "-1"], "--seed must be an integer >= 0"),
+        (["replay", str(GAITS / "rigid_2.0.json"), "--steps", "201", "--html", "g.html"], "--steps must be in [1, 200]"),
+        (["check", "bad_alpha.json"], "'parameters.alpha_ssp' has shape (2, 7); expected (4, 7)"),
     ],
 )
 def test_optimize_and_check_refuse_bad_input(argv, message, tmp_path):
+    gait = json.loads((GAITS / "rigid_2.0.json").read_text())
+    gait["parameters"]["alpha_ssp"] = gait["parameters"]["alpha_ssp"][:2]
+    (tmp_path / "bad_alpha.json").write_text(json.dumps(gait))
     out = subprocess.run([sys.executable, "-m", "hzd_pin", *argv], capture_output=True, text=True, timeout=120,
                          cwd=tmp_path)
     assert out.returncode == EXIT_USAGE, out.stderr

@@ -23,6 +23,7 @@ import json
 import math
 import os
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,6 +43,7 @@ from hzd_pin.gait import (
     gait_from_dict,
     gait_to_dict,
     load_gait,
+    resolve_urdf_path,
     robot_record,
     save_gait,
     verify_gait_physics,
@@ -673,3 +675,53 @@ def test_kinematic_check_detects_velocities_that_do_not_integrate(compliant_gait
     traj = dataclasses.replace(compliant_gait.trajectory, v=v)
     rep = verify_gait_physics(dataclasses.replace(compliant_gait, trajectory=traj))
     assert rep.kinematic_residual > 10 * KINEMATIC_TOLERANCE
+
+
+# ------------------------------------------------------------------ controller parameters
+BUNDLED_GAITS = default_urdf_path().parent.parent / "gaits"
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda p: p.update(alpha_ssp=p["alpha_ssp"][:2]), r"'parameters.alpha_ssp' has shape \(2, 7\); expected \(4, 7\)"),
+    (lambda p: p.update(alpha_flight=[[0.0, 1.0, 2.0]] * 4), r"'parameters.alpha_flight' has shape \(4, 3\)"),
+    (lambda p: p.update(alpha_ssp=[["a"] * 7] * 4), r"'parameters.alpha_ssp' must be an array of numbers"),
+    (lambda p: p.update(xi_ssp=[1.0]), r"'parameters.xi_ssp' has shape \(1,\); expected \(2,\)"),
+    (lambda p: p.update(xi_flight=[p["xi_flight"][0]] * 2), r"'parameters.xi_flight': phase span .* is too small"),
+    (lambda p: p.update(z_ssp_plus=p["z_ssp_plus"][:3]), r"'parameters.z_ssp_plus' has shape \(3,\); expected \(6,\)"),
+    (lambda p: p.pop("z_flight_plus"), r"'parameters' lacks z_flight_plus: cannot rebuild the controller"),
+    (lambda p: p.update(bezier_degree=5), r"'parameters.bezier_degree' is 5; this hzd-pin uses degree 6"),
+])
+def test_controller_parameters_refuse_a_malformed_controller(edit, message):
+    """Every command that rebuilds the controller (check, polish, simulate, optimize --init)
+    reads it through controller_parameters: a wrong shape, a non-number, a phase
+    normalisation of no length, a missing key or another Bezier degree is one GaitFormatError naming the key."""
+    from hzd_pin.gait import controller_parameters
+
+    gait = load_gait(BUNDLED_GAITS / "compliant_2.0.json")
+    good = controller_parameters(gait)
+    assert good.alpha_ssp.shape == (4, 7) and good.z_ssp_plus.shape == (6,) and good.z_flight_plus.shape == (6,)
+    assert controller_parameters(load_gait(BUNDLED_GAITS / "rigid_2.0.json")).z_ssp_plus.shape == (2,)
+    parameters = copy.deepcopy(gait.parameters)
+    edit(parameters)
+    with pytest.raises(GaitFormatError, match=message) as info:
+        controller_parameters(dataclasses.replace(gait, parameters=parameters))
+    assert "\n" not in str(info.value)
+
+
+def test_a_gait_problem_from_a_bad_solver_record_or_speed_is_a_format_error():
+    from hzd_pin.check import problem_of_gait
+
+    gait = load_gait(BUNDLED_GAITS / "rigid_2.0.json")
+    with pytest.raises(GaitFormatError, match=r"'solver.max_floquet' must be a number or null, got 'x'"):
+        problem_of_gait(dataclasses.replace(gait, solver={**gait.solver, "max_floquet": "x"}))
+    with pytest.raises(GaitFormatError, match=r"speed must be in \[0.3, 6\] m/s, got -2.0"):
+        problem_of_gait(dataclasses.replace(gait, speed=-2.0))
+
+
+def test_the_bundled_urdf_is_found_without_a_checkout(tmp_path):
+    """A non-editable install has no repository root: a gait's relative robot.urdf is then looked
+    for in the installed package, which ships the bundled robot (its SHA-256 is still checked)."""
+    gait = load_gait(BUNDLED_GAITS / "rigid_2.0.json")
+    found = resolve_urdf_path(gait, project_root=tmp_path)  # no robot/ folder there
+    assert found == Path(hzd_pin.__file__).resolve().parent / "robot" / "five_link.urdf"
+    check_urdf_matches(gait, found)
