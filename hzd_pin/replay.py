@@ -45,6 +45,7 @@ import io
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -938,17 +939,29 @@ def export_html(run: Run, robot, path, options: ReplayOptions = ReplayOptions())
 SERVER_START_TIMEOUT = 30.0  # s to wait for the server's URLs
 SERVER_STOP_TIMEOUT = 5.0  # s to wait for the server to exit after SIGTERM
 POLL_INTERVAL = 0.5  # s between liveness checks of the server while serving
+ORPHAN_POLL_INTERVAL = 1.0  # s between the server's checks that its parent (the replay command) is alive
 
 
 def run_loopback_server() -> None:
     """meshcat's ``meshcat-server`` with its web server bound to 127.0.0.1 only.
 
     Prints ``zmq_url=...`` and ``web_url=...`` (one line each, as ``meshcat-server`` does) and
-    serves until interrupted.  Stock meshcat 0.3.2 binds the ZeroMQ socket to the host it is
-    given but calls tornado's ``listen(port)`` without an address (all interfaces).
+    serves until interrupted, or until its parent (the ``replay`` command) is gone: a parent
+    ended by SIGKILL cannot stop it, so it watches for that itself.  Stock meshcat 0.3.2 binds the
+    ZeroMQ socket to the host it is given but calls tornado's ``listen(port)`` without an address
+    (all interfaces).
     """
     import functools
+    import threading
 
+    parent = os.getppid()
+
+    def exit_when_orphaned():
+        while os.getppid() == parent:
+            time.sleep(ORPHAN_POLL_INTERVAL)
+        os._exit(0)
+
+    threading.Thread(target=exit_when_orphaned, daemon=True).start()
     _import_meshcat()
     from meshcat.servers import zmqserver
 
@@ -1025,6 +1038,7 @@ def serve_replay(run: Run, robot, options: ReplayOptions = ReplayOptions(), out=
     meshcat = _import_meshcat()
     out = sys.stdout if out is None else out
     proc, zmq_url, web_url = start_loopback_server()
+    previous = _stop_on_termination()
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints the URL its own way
             vis = meshcat.Visualizer(zmq_url=zmq_url)
@@ -1039,3 +1053,21 @@ def serve_replay(run: Run, robot, options: ReplayOptions = ReplayOptions(), out=
         pass
     finally:
         _stop(proc)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _stop_on_termination() -> dict:
+    """SIGTERM and SIGHUP (``kill``, ``timeout``, a closed terminal) end the live replay as Ctrl-C
+    does, so that it stops its server (their default action would end this process at once and
+    leave the server running); returns the handlers it replaced (main thread only, else none)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return {sig: signal.signal(sig, interrupt)
+            for sig in (getattr(signal, name, None) for name in ("SIGTERM", "SIGHUP")) if sig is not None}

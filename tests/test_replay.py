@@ -352,7 +352,11 @@ def test_live_server_listens_on_loopback_only_and_exports_what_offline_does(gait
         proc.wait(timeout=10)
 
 
-def test_replay_command_serves_until_ctrl_c():
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
+def test_replay_command_serves_until_ctrl_c(stop):
+    """Ctrl-C (SIGINT), ``kill``/``timeout`` (SIGTERM) and a closed terminal (SIGHUP) stop the
+    command and its server; after a SIGKILL of the command its server notices it is orphaned and
+    exits within a few seconds (measured: an orphan server kept listening before)."""
     proc = subprocess.Popen(vh.cli_command("replay", str(GAIT), "--steps", "2"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -367,9 +371,11 @@ def test_replay_command_serves_until_ctrl_c():
         assert len(pids) >= 2  # the command and its server
         addresses = vh.listening_addresses(pids)
         assert addresses and all(a.startswith("127.0.0.1:") for a in addresses), addresses
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
-        time.sleep(0.2)
+        proc.send_signal(getattr(signal, stop))
+        assert proc.wait(timeout=20) == (-signal.SIGKILL if stop == "SIGKILL" else 0)
+        deadline = time.monotonic() + (10.0 if stop == "SIGKILL" else 0.2)
+        while vh.listening_addresses(pids) and time.monotonic() < deadline:
+            time.sleep(0.2)
         assert not vh.listening_addresses(pids), "the server outlived the command"
     finally:
         if proc.poll() is None:
@@ -395,8 +401,8 @@ def test_replay_command_reads_a_simulation(gait_run, tmp_path):
 @pytest.mark.parametrize("argv, message", [
     (["replay", "missing.json", "--html", "{tmp}/a.html"], "missing.json"),
     (["replay", str(REPO / "robot" / "five_link.urdf"), "--html", "{tmp}/a.html"], "not a JSON file"),
-    (["replay", str(GAIT), "--steps", "-1", "--html", "{tmp}/a.html"], "--steps must be >= 1"),
-    (["replay", str(GAIT), "--steps", "0", "--html", "{tmp}/a.html"], "--steps must be >= 1"),
+    (["replay", str(GAIT), "--steps", "-1", "--html", "{tmp}/a.html"], "--steps must be in [1, 200]"),
+    (["replay", str(GAIT), "--steps", "0", "--html", "{tmp}/a.html"], "--steps must be in [1, 200]"),
     (["replay", str(GAIT), "--speed-factor", "0", "--html", "{tmp}/a.html"], "speed-factor must be"),
     (["replay", str(GAIT), "--html", "{tmp}/no/such/dir/a.html"], "does not exist"),
     (["replay", "{tmp}/v2.npz", "--html", "{tmp}/a.html"], "version 2"),
