@@ -140,7 +140,7 @@ def check_gait(path) -> dict:
             failures.append(f"cost of transport {cot:.5f} differs from the file's {gait.cost_of_transport:.5f}")
         if max_floquet is not None and floquet.max_abs >= max_floquet:
             failures.append(f"max |Lambda| {floquet.max_abs:.8f} >= bound {max_floquet}")
-    lines.append("  constraint margins (scaled; >= 0 holds, equalities show -|residual|):")
+    lines.append(f"  constraint margins (scaled; >= -{CONSTRAINT_TOL:g} holds, equalities show -|residual|):")
     for name, value in margins.items():
         flag = "" if value >= -CONSTRAINT_TOL else "   <-- violated"
         lines.append(f"    {name:<40} {value:+.3e}{flag}")

@@ -273,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     chk = sub.add_parser("check", help="re-simulate a gait file and report periodicity, margins, CoT, multipliers")
     chk.add_argument("gait", help="gait file (hzd-pin.gait version 1)")
-    chk.add_argument("--json", action="store_true")
+    chk.add_argument("--json", action="store_true", help="machine-readable report (the same checks and figures)")
     chk.set_defaults(func=_cmd_check)
 
     from .cli_simulate import register as register_simulate

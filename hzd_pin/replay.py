@@ -461,6 +461,8 @@ def load_run(path, steps: int | None = None, robot=None) -> tuple[Run, object]:
         if steps is not None:
             run = run.first_steps(steps)
         return run, robot
+    if source.endswith(".npz"):  # named as a simulation but not a zip archive: not the gait file it would be read as
+        raise SimulationFormatError(f"{source}: not an hzd-pin.sim archive (an .npz is a zip file; this one is not)")
     gait = load_gait(source)
     urdf = resolve_urdf_path(gait)
     check_urdf_matches(gait, urdf)
@@ -530,7 +532,7 @@ class ReplayOptions:
         for key in ("speed_factor", "key_interval", "force_scale"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise HzdPinError(f"{key.replace('_', '-')} must be a finite number > 0, got {value!r}")
+                raise HzdPinError(f"--{key.replace('_', '-')} must be a finite number > 0, got {value!r}")
 
 
 @dataclass(frozen=True)

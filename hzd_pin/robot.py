@@ -119,6 +119,8 @@ def planar_composite_model(path: Path) -> pin.Model:
 
 def _parse_urdf_xml(path: Path) -> ET.Element:
     """Check the file exists and is well-formed URDF XML; one-line errors otherwise."""
+    if path.is_dir():
+        raise UrdfError(f"URDF {path} is a directory, not a file")
     if not path.is_file():
         raise UrdfError(f"URDF not found: {path}")
     try:
@@ -335,7 +337,7 @@ class FiveLinkRobot(Multibody):
         if len(massive) != N_LINKS:
             raise TopologyError(
                 f"URDF {name}: a five-link biped needs exactly {N_LINKS} links with mass "
-                f"(torso, 2 thighs, 2 shanks), found {len(massive)}: {', '.join(massive)}"
+                f"(torso, 2 thighs, 2 shanks), found {len(massive)}{': ' + ', '.join(massive) if massive else ''}"
             )
 
     def _check_joints_and_feet(self):
@@ -347,7 +349,7 @@ class FiveLinkRobot(Multibody):
         if len(moving) != N_ACTUATED or any(model.joints[j].nq != 1 for j in urdf_joints):
             raise TopologyError(
                 f"URDF {name}: a five-link biped needs exactly {N_ACTUATED} revolute (1-DoF) joints, "
-                f"found {len(moving)} moving joints: {', '.join(moving)}"
+                f"found {len(moving)} moving joints{': ' + ', '.join(moving) if moving else ''}"
             )
         for foot in FOOT_FRAMES:
             if not model.existFrame(foot):

@@ -118,12 +118,16 @@ def test_ground_fit_writes_readable_files(tmp_path):
         (["simulate", str(GAITS / "rigid_2.0.json"), "--seed", "-1"], "--seed must be an integer >= 0"),
         (["replay", str(GAITS / "rigid_2.0.json"), "--steps", "201", "--html", "g.html"], "--steps must be in [1, 200]"),
         (["check", "bad_alpha.json"], "'parameters.alpha_ssp' has shape (2, 7); expected (4, 7)"),
+        (["info", "--urdf", "."], "URDF . is a directory, not a file"),
+        (["plot", "junk.npz", "--out", "."], "junk.npz: not an hzd-pin.sim archive"),
+        (["replay", "junk.npz", "--html", "g.html"], "junk.npz: not an hzd-pin.sim archive"),
     ],
 )
 def test_optimize_and_check_refuse_bad_input(argv, message, tmp_path):
     gait = json.loads((GAITS / "rigid_2.0.json").read_text())
     gait["parameters"]["alpha_ssp"] = gait["parameters"]["alpha_ssp"][:2]
     (tmp_path / "bad_alpha.json").write_text(json.dumps(gait))
+    (tmp_path / "junk.npz").write_text("junk")
     out = subprocess.run([sys.executable, "-m", "hzd_pin", *argv], capture_output=True, text=True, timeout=120,
                          cwd=tmp_path)
     assert out.returncode == EXIT_USAGE, out.stderr
