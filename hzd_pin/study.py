@@ -649,6 +649,28 @@ def dominated_points(records) -> list[tuple[str, str]]:
     return out
 
 
+def _split_lost(active: dict, finished, renewable: bool) -> tuple[list, list]:
+    """``(finished normally, lost)`` futures: after a worker death on a renewable pool (a future
+    ended with BrokenProcessPool) every future in flight ends with it, so all are waited for and
+    those that did not finish normally are lost."""
+    broken = renewable and any(isinstance(f.exception(), BrokenProcessPool) for f in finished)
+    if not broken:
+        return list(finished), []
+    cf.wait(list(active))
+    lost = [f for f in active if isinstance(f.exception(), BrokenProcessPool)]
+    return [f for f in active if f not in lost], lost
+
+
+def _renew_after_death(executor, keys) -> str:
+    """Renew the broken pool; how its worker died, or a :class:`StudyError` when it exited by an
+    error of its own (it would kill every point alike)."""
+    how, by_signal = executor.renew()
+    if not by_signal:
+        raise StudyError(f"a worker process exited ({how}) while computing {', '.join(keys)}; the finished "
+                         "points are kept: re-run the same command to resume")
+    return how
+
+
 def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_progress: bool, order) -> None:
     """Re-optimize each dominated point warm from its donor; the new gait replaces the old one
     only if it converged, passes check and has the lower CoT (else the record notes the try)."""
@@ -658,15 +680,25 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
     records = {r["key"]: r for r in load_table(out)}
     pairs = [(k, d) for k, d in dominated_points(records.values())
              if k in by_key and not {"dominance_try", "replaced_cost_of_transport"} & set(records[k])]  # tried once
-    futures = {}
-    for key, donor in pairs:
+    renewable = hasattr(executor, "renew")
+    active, alone = {}, []  # alone: pairs lost with a broken pool, run again one at a time
+
+    def submit(pair):
+        key, donor = pair
         gait = json.loads((out / records[donor]["gait_file"]).read_text(encoding="utf-8"))
-        futures[executor.submit(solve_point, asdict(params), asdict(by_key[key]),
-                                [(f"dominance from {donor}", gait)])] = key
-    for future in tqdm(cf.as_completed(futures), total=len(futures), desc="hzd-pin sweep: dominance pass",
-                       unit="point", disable=not bar_progress, file=sys.stderr, dynamic_ncols=True):
-        key = futures[future]
-        new, old = _result(future, key), records[key]
+        try:
+            future = executor.submit(solve_point, asdict(params), asdict(by_key[key]), [(f"dominance from {donor}", gait)])
+        except BrokenProcessPool:
+            if not renewable:
+                raise
+            alone.append(pair)
+            if not active:
+                executor.renew()
+            return
+        active[future] = (pair, time.perf_counter())
+
+    def settle(key, new):
+        old = records[key]
         better = (new.get("status") == "converged" and new.get("check_passed")
                   and new["cost_of_transport"] < old["cost_of_transport"])
         if better:
@@ -677,6 +709,33 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
                                                f"{new.get('reason', '')}")[:500]}
             _write_record(out, record)
         records[key] = record
+        bar.update(1)
+
+    bar = tqdm(total=len(pairs), desc="hzd-pin sweep: dominance pass", unit="point", disable=not bar_progress,
+               file=sys.stderr, dynamic_ncols=True)
+    try:
+        for pair in pairs:
+            submit(pair)
+        if alone and not active:
+            submit(alone.pop(0))
+        while active:
+            finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
+            done, lost = _split_lost(active, finished, renewable)
+            for future in done:
+                (key, _), _ = active.pop(future)
+                settle(key, _result(future, key))
+            lost = [active.pop(future) for future in lost]
+            if lost:
+                how = _renew_after_death(executor, [key for (key, _), _ in lost])
+                if len(lost) == 1:
+                    ((key, _), started), = lost
+                    settle(key, _died_record(by_key[key], how, 1, time.perf_counter() - started))
+                else:
+                    alone.extend(pair for pair, _ in lost)
+            if alone and not active:
+                submit(alone.pop(0))
+    finally:
+        bar.close()
     _write_table(out, list(records.values()), order)
 
 
@@ -858,23 +917,13 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
     submit_ready()
     while active:
         finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
-        broken = renewable and any(isinstance(f.exception(), BrokenProcessPool) for f in finished)
-        if broken:
-            cf.wait(list(active))  # a broken pool ends every future in flight
-            finished = list(active)
-        lost = []
-        for future in finished:
-            walk, position, point, starts, jobs, started = active.pop(future)
-            if broken and isinstance(future.exception(), BrokenProcessPool):
-                lost.append((walk, position, point, starts, jobs, started))
-                continue
+        done, lost = _split_lost(active, finished, renewable)
+        for future in done:
+            walk, position, point, *_ = active.pop(future)
             _finish(walk, position, point, _result(future, point.key), out, bar, order)
+        lost = [active.pop(future) for future in lost]
         if lost:
-            how, by_signal = executor.renew()
-            if not by_signal:
-                raise StudyError(f"a worker process exited ({how}) while computing "
-                                 f"{', '.join(entry[2].key for entry in lost)}; the finished points are kept: "
-                                 "re-run the same command to resume")
+            how = _renew_after_death(executor, [entry[2].key for entry in lost])
             if len(lost) == 1:
                 walk, position, point, _, jobs, started = lost[0]
                 _finish(walk, position, point, _died_record(point, how, jobs, time.perf_counter() - started),

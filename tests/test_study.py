@@ -1,6 +1,7 @@
 """Parameter studies (hzd_pin.study, ``hzd-pin sweep``): chains, resume after a kill, the
 process pool and Dask giving the same table, gait files that pass ``hzd-pin check``."""
 
+import contextlib
 import csv
 import json
 import math
@@ -362,13 +363,39 @@ def test_a_dead_worker_is_recorded_against_its_point_and_the_study_goes_on(tmp_p
         assert len(times["rigid", "start"]) == len(times["peat", "start"]) == 1
 
 
+@contextlib.contextmanager
+def _pool_breaks_when(pending, dies):
+    """``cf.wait`` replaced for stand-in pools: at each wait every future in ``pending`` (``(future,
+    Point)``) ends -- all with BrokenProcessPool if ``dies(point)`` for one of them (its worker is
+    killed and the pool breaks), else each with a failed stand-in record."""
+    import concurrent.futures as cf
+    from concurrent.futures.process import BrokenProcessPool
+
+    real_wait = cf.wait
+
+    def outcome(futures, return_when=cf.ALL_COMPLETED):
+        dying = any(dies(point) for _, point in pending)
+        for future, point in pending:
+            if dying:
+                future.set_exception(BrokenProcessPool("a process terminated abruptly"))
+            else:
+                future.set_result({"key": point.key, "status": "failed", "reason": "stand-in"})
+        pending.clear()
+        return real_wait(futures, return_when=return_when)
+
+    cf.wait = outcome
+    try:
+        yield
+    finally:
+        cf.wait = real_wait
+
+
 def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
     """_run_parallel's rule on a stand-in pool (deterministic): two points lost with the broken pool
     run again alone, each with its own Jacobian processes; the one that breaks it again alone is
     recorded as failed with the death, the other finishes; a worker that exits by an error of its
     own (exit code > 0) stops the study instead."""
     import concurrent.futures as cf
-    from concurrent.futures.process import BrokenProcessPool
     from dataclasses import asdict
 
     from hzd_pin.study import Point, _ChainWalk, _run_parallel, load_table
@@ -401,25 +428,9 @@ def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
                 self.renewed += 1
                 return "exit code -9 (SIGKILL: the out-of-memory killer?)" if by_signal else "exit code 1", by_signal
 
-        real_wait = cf.wait
-
-        def outcome(futures, return_when=cf.ALL_COMPLETED):
-            # the rigid point kills its worker: every point in flight with it is lost
-            dying = any(point.ground == "rigid" for _, point in pending)
-            for future, point in pending:
-                if dying:
-                    future.set_exception(BrokenProcessPool("a process terminated abruptly"))
-                else:
-                    future.set_result({"key": point.key, "status": "failed", "reason": "stand-in"})
-            pending.clear()
-            return real_wait(futures, return_when=return_when)
-
-        cf.wait = outcome
-        try:
+        with _pool_breaks_when(pending, lambda point: point.ground == "rigid"):  # the rigid point kills its worker
             _run_parallel(walks, asdict(params), folder, Bar(), [p.key for p in study_points(params)], Pool(),
                           cores=2, capacity=2)
-        finally:
-            cf.wait = real_wait
         return log, {r["ground"]: r for r in load_table(folder)}
 
     log, records = run(tmp_path / "signal", True)
@@ -431,6 +442,45 @@ def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
     with pytest.raises(StudyError, match=r"a worker process exited \(exit code 1\) while computing "
                                          r"rigid_L1_v2.000, peat_k1_L1_v2.000"):
         run(tmp_path / "error", False)
+
+
+def test_a_dead_worker_in_the_dominance_pass_is_a_tried_pair(tmp_path):
+    """The dominance pass under the same rule (stand-in pool): two dominated points lost with the
+    broken pool run again one at a time; the one whose worker dies again alone gets the death as
+    its dominance_try (so a re-run does not try it again), the other one's try is recorded too."""
+    import concurrent.futures as cf
+
+    from hzd_pin.study import Point, _dominance_pass
+
+    params = StudyParameters(grounds=("rigid",), speeds=(2.0, 2.1), max_floquet=(1.0, 0.9), seeds="")
+    points = study_points(params)
+    for name in ("points", "gaits"):
+        (tmp_path / name).mkdir()
+    shutil.copy(Path(__file__).resolve().parent.parent / "gaits" / "rigid_2.0_floquet0.9.json", tmp_path / "gaits" / "donor.json")
+    for p in points:  # each |Lambda| <= 1.0 point dominated by the 0.9 point of its speed
+        record = {"key": p.key, "status": "converged", "ground": p.ground_name, "stiffness": 1.0, "speed": p.speed,
+                  "max_floquet": p.max_floquet, "max_abs_floquet": 0.89, "check_passed": True,
+                  "cost_of_transport": 0.3 if p.max_floquet == 1.0 else 0.2, "gait_file": "gaits/donor.json"}
+        (tmp_path / "points" / f"{p.key}.json").write_text(json.dumps(record))
+    pending, log = [], []
+
+    class Pool:
+        def submit(self, fn, params_dict, point, starts):
+            future = cf.Future()
+            pending.append((future, Point(**point)))
+            log.append((point["speed"], len(pending)))
+            return future
+
+        def renew(self):
+            return "exit code -9 (SIGKILL: the out-of-memory killer?)", True
+
+    with _pool_breaks_when(pending, lambda point: point.speed == 2.0):  # the 2.0 m/s point kills its worker
+        _dominance_pass(params, tmp_path, points, Pool(), False, [p.key for p in points])
+    assert log == [(2.0, 1), (2.1, 2), (2.0, 1), (2.1, 1)]  # both at once, then one at a time
+    tries = {r["speed"]: r.get("dominance_try", "") for r in (json.loads(f.read_text())
+                                                              for f in (tmp_path / "points").glob("*L1_*.json"))}
+    assert "the worker process computing it died (exit code -9" in tries[2.0]
+    assert tries[2.1].endswith("failed, CoT None, stand-in")
 
 
 def test_a_point_whose_dask_workers_died_is_recorded_as_failed():
