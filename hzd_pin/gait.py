@@ -822,9 +822,9 @@ def resolve_urdf_path(gait: Gait, project_root=None) -> Path:
     path = Path(gait.robot["urdf"])
     root = Path(_default_project_root() if project_root is None else project_root)
     candidates = [path] if path.is_absolute() else [root / path, Path(__file__).resolve().parent / path]
-    for full in candidates:
-        if full.is_file():
-            return full
+    existing = [full for full in candidates if full.is_file()]
+    if existing:  # the one the gait was made with, if both are there
+        return next((full for full in existing if urdf_sha256(full) == gait.robot.get("urdf_sha256")), existing[0])
     raise GaitFormatError(
         f"the gait's URDF {gait.robot['urdf']} is not found (looked for {' and '.join(map(str, candidates))}); "
         "put that file there, or write its absolute path into the gait file's robot.urdf")

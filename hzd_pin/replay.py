@@ -941,11 +941,13 @@ def export_html(run: Run, robot, path, options: ReplayOptions = ReplayOptions())
 SERVER_START_TIMEOUT = 30.0  # s to wait for the server's URLs
 SERVER_STOP_TIMEOUT = 5.0  # s to wait for the server to exit after SIGTERM
 POLL_INTERVAL = 0.5  # s between liveness checks of the server while serving
+PARENT_PID_VARIABLE = "HZD_PIN_REPLAY_PARENT"  # the replay command's pid, for its server's orphan check
 ORPHAN_POLL_INTERVAL = 1.0  # s between the server's checks that its parent (the replay command) is alive
 
 
 def run_loopback_server() -> None:
-    """meshcat's ``meshcat-server`` with its web server bound to 127.0.0.1 only.
+    """meshcat's ``meshcat-server`` with its web server bound to 127.0.0.1 only -- the entry point of
+    the server subprocess of :func:`start_loopback_server` (it ends its own process when orphaned).
 
     Prints ``zmq_url=...`` and ``web_url=...`` (one line each, as ``meshcat-server`` does) and
     serves until interrupted, or until its parent (the ``replay`` command) is gone: a parent
@@ -956,7 +958,9 @@ def run_loopback_server() -> None:
     import functools
     import threading
 
-    parent = os.getppid()
+    # the parent's pid as the parent gave it (one read here could already be a reaper's, if the
+    # parent died before this line)
+    parent = int(os.environ.get(PARENT_PID_VARIABLE) or os.getppid())
 
     def exit_when_orphaned():
         while os.getppid() == parent:
@@ -995,7 +999,8 @@ def start_loopback_server():
     with tempfile.TemporaryFile() as log:  # the server's stderr: its last line explains a failed start
         # Unbuffered pipe: a line read leaves nothing hidden in a Python buffer that select cannot see.
         proc = subprocess.Popen([sys.executable, "-u", "-c", code], stdout=subprocess.PIPE, stderr=log,
-                                stdin=subprocess.DEVNULL, start_new_session=True, bufsize=0)
+                                stdin=subprocess.DEVNULL, start_new_session=True, bufsize=0,
+                                env={**os.environ, PARENT_PID_VARIABLE: str(os.getpid())})
         urls = {}
         deadline = time.monotonic() + SERVER_START_TIMEOUT
         with selectors.DefaultSelector() as selector:
@@ -1054,9 +1059,11 @@ def serve_replay(run: Run, robot, options: ReplayOptions = ReplayOptions(), out=
     except KeyboardInterrupt:
         pass
     finally:
-        _stop(proc)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        try:
+            _stop(proc)
+        finally:  # (also after a second SIGTERM while stopping)
+            for sig, handler in previous.items():
+                signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 def _stop_on_termination() -> dict:
@@ -1071,5 +1078,6 @@ def _stop_on_termination() -> dict:
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    return {sig: signal.signal(sig, interrupt)
-            for sig in (getattr(signal, name, None) for name in ("SIGTERM", "SIGHUP")) if sig is not None}
+    signals = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
+    # an ignored signal stays ignored (``nohup hzd-pin replay``)
+    return {sig: signal.signal(sig, interrupt) for sig in signals if signal.getsignal(sig) is not signal.SIG_IGN}

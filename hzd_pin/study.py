@@ -91,8 +91,8 @@ def parse_speeds(text: str) -> tuple[float, ...]:
             from None
     if not values:
         raise StudyError(f"--speeds {text!r} gives no speed")
-    if len(set(values)) < len(values):
-        raise StudyError(f"--speeds {text!r} repeats a speed")
+    if len({round(v, 3) for v in values}) < len(values):  # the points' keys hold mm/s
+        raise StudyError(f"--speeds {text!r} repeats a speed (to 0.001 m/s)")
     return tuple(values)
 
 
@@ -716,7 +716,7 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
     try:
         for pair in pairs:
             submit(pair)
-        if alone and not active:
+        while alone and not active:
             submit(alone.pop(0))
         while active:
             finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
@@ -732,7 +732,7 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
                     settle(key, _died_record(by_key[key], how, 1, time.perf_counter() - started))
                 else:
                     alone.extend(pair for pair, _ in lost)
-            if alone and not active:
+            while alone and not active:
                 submit(alone.pop(0))
     finally:
         bar.close()
@@ -900,7 +900,7 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
 
     def submit_ready():
         if suspects:
-            if not active:
+            while suspects and not active:  # (a renewed pool has no process yet: it cannot be broken)
                 submit(*suspects.pop(0))
             return
         ready = sorted((-left, k, position) for k, walk in enumerate(walks) for left, position in walk.ready())
@@ -911,7 +911,7 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
         for _, k, position in ready[:n_new]:
             point, starts = walks[k].take(position)
             submit(walks[k], position, point, starts, jobs)
-        if suspects and not active:  # the pool broke at a submit above, with nothing in flight
+        while suspects and not active:  # the pool broke at a submit above, with nothing in flight
             submit(*suspects.pop(0))
 
     submit_ready()

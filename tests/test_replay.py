@@ -383,6 +383,31 @@ def test_replay_command_serves_until_ctrl_c(stop):
             proc.wait()
 
 
+def test_an_ignored_sighup_stays_ignored():
+    """``nohup hzd-pin replay``: SIGHUP ignored by the parent stays ignored (the replay goes on), and
+    Ctrl-C still stops it and its server."""
+    proc = subprocess.Popen(vh.cli_command("replay", str(GAIT), "--steps", "2"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if line.startswith("open ") or not line:
+                break
+        assert line.startswith("open http://127.0.0.1:"), line
+        pids = vh.descendants(proc.pid)
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(1.0)
+        assert proc.poll() is None and vh.listening_addresses(pids)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 # ------------------------------------------------------------------------ command line
 def test_replay_command_writes_the_page(tmp_path, capsys):
     out = tmp_path / "replay.html"

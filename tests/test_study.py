@@ -182,7 +182,7 @@ def test_dominated_points_need_a_feasible_better_gait():
 def test_parse_speeds():
     assert parse_speeds("1.8:3.3:0.1") == tuple(round(1.8 + 0.1 * k, 10) for k in range(16))
     assert parse_speeds("2.0, 2.5") == (2.0, 2.5)
-    for bad in ("3:2:0.1", "1:2:0", "a:b:c", "", "2,,3", "2.0,", "2,2.0"):
+    for bad in ("3:2:0.1", "1:2:0", "a:b:c", "", "2,,3", "2.0,", "2,2.0", "2.0001,2.0004"):
         with pytest.raises(StudyError):
             parse_speeds(bad)
 
@@ -442,6 +442,52 @@ def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
     with pytest.raises(StudyError, match=r"a worker process exited \(exit code 1\) while computing "
                                          r"rigid_L1_v2.000, peat_k1_L1_v2.000"):
         run(tmp_path / "error", False)
+
+
+def test_a_pool_broken_at_a_submit_is_renewed_and_keeps_the_point(tmp_path):
+    """Two points lost with a broken pool; the renewed pool's first worker dies before the first of
+    them is submitted alone, so that submit is refused: the pool is renewed again and both points
+    still run (none left behind with nothing in flight)."""
+    import concurrent.futures as cf
+    from concurrent.futures.process import BrokenProcessPool
+    from dataclasses import asdict
+
+    from hzd_pin.study import Point, _ChainWalk, _run_parallel, load_table
+
+    params = StudyParameters(grounds=("rigid", "peat"), speeds=(2.0,), seeds="")
+    walks = [_ChainWalk(c, None, {}, tmp_path) for c in study_chains(params)]
+    for name in ("points", "gaits"):
+        (tmp_path / name).mkdir()
+    pending, log = [], []
+
+    class Pool:
+        renewed = 0
+
+        def submit(self, fn, params_dict, point, starts, jobs):
+            log.append((point["ground"], self.renewed))
+            if self.renewed == 1:
+                raise BrokenProcessPool("a process terminated abruptly")
+            future = cf.Future()
+            pending.append((future, Point(**point)))
+            return future
+
+        def renew(self):
+            self.renewed += 1
+            return "exit code -9 (SIGKILL: the out-of-memory killer?)", True
+
+    class Bar:
+        def set_postfix_str(self, *args, **kwargs):
+            pass
+
+        def update(self, n):
+            pass
+
+    pool = Pool()
+    with _pool_breaks_when(pending, lambda point: pool.renewed == 0):  # the first wait only
+        _run_parallel(walks, asdict(params), tmp_path, Bar(), [p.key for p in study_points(params)], pool,
+                      cores=2, capacity=2)
+    assert log == [("rigid", 0), ("peat", 0), ("rigid", 1), ("peat", 2), ("rigid", 2)]
+    assert sorted(r["reason"] for r in load_table(tmp_path)) == ["stand-in", "stand-in"]
 
 
 def test_a_dead_worker_in_the_dominance_pass_is_a_tried_pair(tmp_path):
