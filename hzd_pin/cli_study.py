@@ -98,6 +98,9 @@ def _cmd_sweep(args) -> int:
         swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time)
     out = Path(args.out)
     if args.scheduler is not None:
+        if args.scheduler.startswith(("tcp://", "tls://")) and not args.quiet:
+            print(f"hzd-pin sweep: connecting to the Dask scheduler at {args.scheduler} (up to 20 s)", file=sys.stderr,
+                  flush=True)
         with DaskExecutor(args.scheduler, args.dask_workers) as executor:
             records = run_study(params, out, executor=executor, progress=not args.quiet,
                                 retry_failed=args.retry_failed, dominance=args.dominance)

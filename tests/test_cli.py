@@ -46,6 +46,8 @@ def test_every_command_has_help(argv, capsys):
     [
         (["info", "--urdf", "missing.urdf"], "URDF not found: missing.urdf"),
         (["bogus"], "invalid choice: 'bogus'"),
+        (["info", "--foo"], "hzd-pin info: error: unrecognized arguments: --foo (see hzd-pin info --help)"),
+        (["ground", "show", "peat", "--foo"], "(see hzd-pin ground show --help)"),
         (["ground", "show", "no_such_ground"], "no_such_ground"),
     ],
 )
