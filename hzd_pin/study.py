@@ -54,6 +54,7 @@ __all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "stu
            "bundled_seeds", "DaskExecutor", "StudyError"]
 
 STUDY_FILE = "study.toml"
+BUNDLED_SEEDS = "<bundled>"  # study.toml's seeds: the gaits shipped with hzd-pin, wherever it is installed
 TABLE_COLUMNS = (
     "key", "ground", "ground_kind", "stiffness", "max_floquet", "speed", "status", "check_passed", "check_failures",
     "reason", "start",
@@ -152,10 +153,11 @@ class StudyParameters:
         if not 0.0 <= self.min_flight_time <= 0.5:
             raise StudyError(f"min_flight_time must be in [0, 0.5] s, got {self.min_flight_time}")
 
-    # a TOML document has no null and no tuple: "" for no seeds folder, lists for tuples
+    # a TOML document has no null and no tuple: BUNDLED_SEEDS for the bundled seeds (not their
+    # path, which moves with the checkout), "" for no seeds folder, lists for tuples
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["seeds"] = str(bundled_seeds()) if self.seeds is None else self.seeds
+        d["seeds"] = BUNDLED_SEEDS if self.seeds is None else self.seeds
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
     @classmethod
@@ -164,7 +166,7 @@ class StudyParameters:
         unknown = sorted(set(d) - known)
         if unknown:
             raise StudyError(f"unknown study parameters: {', '.join(unknown)}")
-        return cls(**d)
+        return cls(**{**d, "seeds": None}) if d.get("seeds") == BUNDLED_SEEDS else cls(**d)
 
 
 def bundled_seeds() -> Path:
@@ -268,8 +270,9 @@ def _read_seeds(params: StudyParameters) -> list:
     """``[(path, summary)]`` of the seed folder's gait files (unreadable files are skipped)."""
     from .gait import load_gait
 
-    folder = bundled_seeds() if params.seeds is None else (Path(params.seeds) if params.seeds else None)
-    if params.seeds and not folder.is_dir():
+    bundled = params.seeds in (None, BUNDLED_SEEDS)
+    folder = bundled_seeds() if bundled else (Path(params.seeds) if params.seeds else None)
+    if params.seeds and not bundled and not folder.is_dir():
         # (checked here, in the client: Dask workers never read the seeds)
         raise StudyError(f"--seeds {params.seeds}: no such folder (give a folder of gait files, or '' for none)")
     if folder is None or not folder.is_dir():
@@ -479,6 +482,8 @@ def _study_file_check(params: StudyParameters, out: Path) -> None:
             theirs = tomllib.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise StudyError(f"{path}: not a readable study file ({exc})") from None
+        if theirs.get("seeds") == str(bundled_seeds()):
+            theirs["seeds"] = BUNDLED_SEEDS  # a folder written before BUNDLED_SEEDS, by this checkout
         differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if differ:
             raise StudyError(f"{out} holds another study ({STUDY_FILE} differs in {', '.join(differ)}); "

@@ -157,6 +157,27 @@ def test_dominance_pass_replaces_a_dominated_point_once(tmp_path):
     assert path.read_bytes() == data and time.perf_counter() - t0 < 30.0  # tried once: nothing again
 
 
+def test_study_file_names_the_bundled_seeds_not_their_path(tmp_path):
+    """study.toml says "<bundled>" for the bundled seeds, so that a folder resumes after the checkout
+    moves; a folder written with their absolute path (before) still resumes here, another path is
+    another study."""
+    import tomllib
+
+    from hzd_pin.study import BUNDLED_SEEDS, _study_file_check, bundled_seeds
+
+    params = StudyParameters(grounds=("rigid",), speeds=(2.0,))
+    assert params.to_dict()["seeds"] == BUNDLED_SEEDS
+    assert StudyParameters.from_dict(params.to_dict()) == params  # seeds None again
+    _study_file_check(params, tmp_path)
+    assert tomllib.loads((tmp_path / "study.toml").read_text())["seeds"] == BUNDLED_SEEDS
+    old = (tmp_path / "study.toml").read_text().replace(f'"{BUNDLED_SEEDS}"', f'"{bundled_seeds()}"')
+    (tmp_path / "study.toml").write_text(old)
+    _study_file_check(params, tmp_path)  # resumes
+    (tmp_path / "study.toml").write_text(old.replace(f'"{bundled_seeds()}"', '"/elsewhere/gaits"'))
+    with pytest.raises(StudyError, match="differs in seeds"):
+        _study_file_check(params, tmp_path)
+
+
 def test_another_study_in_the_same_folder_is_refused(killed_and_resumed):
     with pytest.raises(StudyError, match="holds another study"):
         run_study(StudyParameters(grounds=("rigid",), speeds=(2.5,)), killed_and_resumed[0], progress=False)
