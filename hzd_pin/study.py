@@ -37,6 +37,7 @@ import io
 import json
 import math
 import os
+import signal
 import sys
 import time
 import traceback
@@ -654,11 +655,11 @@ def dominated_points(records) -> list[tuple[str, str]]:
     return out
 
 
-def _split_lost(active: dict, finished, renewable: bool) -> tuple[list, list]:
-    """``(finished normally, lost)`` futures: after a worker death on a renewable pool (a future
+def _split_lost(executor, active: dict, finished) -> tuple[list, list]:
+    """``(finished normally, lost)`` futures: after a worker death on the study's own pool (a future
     ended with BrokenProcessPool) every future in flight ends with it, so all are waited for and
     those that did not finish normally are lost."""
-    broken = renewable and any(isinstance(f.exception(), BrokenProcessPool) for f in finished)
+    broken = hasattr(executor, "renew") and any(isinstance(f.exception(), BrokenProcessPool) for f in finished)
     if not broken:
         return list(finished), []
     cf.wait(list(active))
@@ -666,14 +667,38 @@ def _split_lost(active: dict, finished, renewable: bool) -> tuple[list, list]:
     return [f for f in active if f not in lost], lost
 
 
-def _renew_after_death(executor, keys) -> str:
-    """Renew the broken pool; how its worker died, or a :class:`StudyError` when it exited by an
-    error of its own (it would kill every point alike)."""
+def _submit_or_hold(executor, submit, entry, active: dict, held: list) -> None:
+    """``active[submit()] = (entry, start time)``; when the study's own pool refuses the submit
+    because a worker died since the last wait (BrokenProcessPool), ``entry`` is held to run again
+    alone, and the pool is renewed here if nothing in flight is left to report the death."""
+    try:
+        future = submit()
+    except BrokenProcessPool:
+        if not hasattr(executor, "renew"):
+            raise
+        held.append(entry)
+        if not active:
+            executor.renew()
+        return
+    active[future] = (entry, time.perf_counter())
+
+
+def _settle_lost(executor, active: dict, lost, held: list, key_of, record_death) -> None:
+    """The futures ``lost`` with a broken pool (:func:`_split_lost`), taken out of ``active``: the
+    pool is renewed; one alone in flight is its worker's death, ``record_death(entry, how,
+    seconds)``; several are held to run again one at a time.  A worker that exited by an error of
+    its own (it would kill every point alike) is a :class:`StudyError` instead."""
+    entries = [active.pop(future) for future in lost]
     how, by_signal = executor.renew()
     if not by_signal:
-        raise StudyError(f"a worker process exited ({how}) while computing {', '.join(keys)}; the finished "
-                         "points are kept: re-run the same command to resume")
-    return how
+        raise StudyError(f"a worker process exited ({how}) while computing "
+                         f"{', '.join(key_of(entry) for entry, _ in entries)}; the finished points are kept: "
+                         "re-run the same command to resume")
+    if len(entries) == 1:
+        (entry, started), = entries
+        record_death(entry, how, time.perf_counter() - started)
+    else:
+        held.extend(entry for entry, _ in entries)
 
 
 def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_progress: bool, order) -> None:
@@ -685,22 +710,13 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
     records = {r["key"]: r for r in load_table(out)}
     pairs = [(k, d) for k, d in dominated_points(records.values())
              if k in by_key and not {"dominance_try", "replaced_cost_of_transport"} & set(records[k])]  # tried once
-    renewable = hasattr(executor, "renew")
     active, alone = {}, []  # alone: pairs lost with a broken pool, run again one at a time
 
     def submit(pair):
         key, donor = pair
         gait = json.loads((out / records[donor]["gait_file"]).read_text(encoding="utf-8"))
-        try:
-            future = executor.submit(solve_point, asdict(params), asdict(by_key[key]), [(f"dominance from {donor}", gait)])
-        except BrokenProcessPool:
-            if not renewable:
-                raise
-            alone.append(pair)
-            if not active:
-                executor.renew()
-            return
-        active[future] = (pair, time.perf_counter())
+        _submit_or_hold(executor, lambda: executor.submit(solve_point, asdict(params), asdict(by_key[key]),
+                                                          [(f"dominance from {donor}", gait)]), pair, active, alone)
 
     def settle(key, new):
         old = records[key]
@@ -716,29 +732,26 @@ def _dominance_pass(params: StudyParameters, out: Path, points, executor, bar_pr
         records[key] = record
         bar.update(1)
 
+    def record_death(pair, how, seconds):
+        settle(pair[0], _died_record(by_key[pair[0]], how, 1, seconds))
+
     bar = tqdm(total=len(pairs), desc="hzd-pin sweep: dominance pass", unit="point", disable=not bar_progress,
                file=sys.stderr, dynamic_ncols=True)
     try:
         for pair in pairs:
             submit(pair)
-        while alone and not active:
-            submit(alone.pop(0))
-        while active:
+        while True:
+            while alone and not active:  # (a renewed pool has no process yet: it cannot be broken)
+                submit(alone.pop(0))
+            if not active:
+                break
             finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
-            done, lost = _split_lost(active, finished, renewable)
+            done, lost = _split_lost(executor, active, finished)
             for future in done:
                 (key, _), _ = active.pop(future)
                 settle(key, _result(future, key))
-            lost = [active.pop(future) for future in lost]
             if lost:
-                how = _renew_after_death(executor, [key for (key, _), _ in lost])
-                if len(lost) == 1:
-                    ((key, _), started), = lost
-                    settle(key, _died_record(by_key[key], how, 1, time.perf_counter() - started))
-                else:
-                    alone.extend(pair for pair, _ in lost)
-            while alone and not active:
-                submit(alone.pop(0))
+                _settle_lost(executor, active, lost, alone, lambda pair: pair[0], record_death)
     finally:
         bar.close()
     _write_table(out, list(records.values()), order)
@@ -832,8 +845,6 @@ class _LocalPool:
         """A new pool for the broken one; returns how its processes died, e.g. ``exit code -9
         (SIGKILL: the out-of-memory killer?)``, and whether by a signal (not by an error of their own:
         exit code > 0, e.g. a worker that cannot import hzd-pin -- every point would die alike)."""
-        import signal
-
         processes = self._processes()
         # the pool's own thread reaps them too: a poll that loses that race sees no exit code until
         # the thread (waiting for the GIL) has stored it -- so poll, releasing the GIL, for up to 2 s
@@ -856,8 +867,6 @@ class _LocalPool:
 
 def _exit_text(code: int) -> str:
     """A worker process's exit code in words."""
-    import signal
-
     if code < 0:
         try:
             name = signal.Signals(-code).name
@@ -889,19 +898,14 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
     (:class:`StudyError`).  ``task`` computes one point (:func:`solve_point`; tests give a stand-in)."""
     active = {}
     suspects = []  # (walk, position, point, starts, jobs) in flight when a worker process died
-    renewable = hasattr(executor, "renew")
 
     def submit(walk, position, point, starts, jobs):
-        try:
-            future = executor.submit(task, params_dict, asdict(point), starts, jobs)
-        except BrokenProcessPool:  # a worker died since the last wait: the points in flight are lost too
-            if not renewable:
-                raise
-            suspects.append((walk, position, point, starts, jobs))
-            if not active:  # no future left on this pool to report the death: renew it here
-                executor.renew()
-            return
-        active[future] = (walk, position, point, starts, jobs, time.perf_counter())
+        _submit_or_hold(executor, lambda: executor.submit(task, params_dict, asdict(point), starts, jobs),
+                        (walk, position, point, starts, jobs), active, suspects)
+
+    def record_death(entry, how, seconds):
+        walk, position, point, _, jobs = entry
+        _finish(walk, position, point, _died_record(point, how, jobs, seconds), out, bar, order)
 
     def submit_ready():
         if suspects:
@@ -912,7 +916,7 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
         n_new = len(ready) if capacity is None else max(0, min(len(ready), capacity - len(active)))
         # the local pool's cores that the points in flight do not use go to the new points' Jacobians
         # (jacobian_workers; the result does not depend on it)
-        jobs = max(1, (cores - sum(entry[4] for entry in active.values())) // max(1, n_new))
+        jobs = max(1, (cores - sum(entry[4] for entry, _ in active.values())) // max(1, n_new))
         for _, k, position in ready[:n_new]:
             point, starts = walks[k].take(position)
             submit(walks[k], position, point, starts, jobs)
@@ -922,19 +926,12 @@ def _run_parallel(walks, params_dict, out, bar, order, executor, cores: int = 1,
     submit_ready()
     while active:
         finished, _ = cf.wait(list(active), return_when=cf.FIRST_COMPLETED)
-        done, lost = _split_lost(active, finished, renewable)
+        done, lost = _split_lost(executor, active, finished)
         for future in done:
-            walk, position, point, *_ = active.pop(future)
+            (walk, position, point, *_), _ = active.pop(future)
             _finish(walk, position, point, _result(future, point.key), out, bar, order)
-        lost = [active.pop(future) for future in lost]
         if lost:
-            how = _renew_after_death(executor, [entry[2].key for entry in lost])
-            if len(lost) == 1:
-                walk, position, point, _, jobs, started = lost[0]
-                _finish(walk, position, point, _died_record(point, how, jobs, time.perf_counter() - started),
-                        out, bar, order)
-            else:
-                suspects.extend(entry[:5] for entry in lost)
+            _settle_lost(executor, active, lost, suspects, lambda entry: entry[2].key, record_death)
         submit_ready()
 
 

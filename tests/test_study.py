@@ -266,6 +266,16 @@ def test_a_chain_walks_its_two_branches_at_once_each_in_order(tmp_path):
     assert _ChainWalk(uneven, None, {}, tmp_path).ready() == [(3, 0)]
 
 
+class _NoBar:
+    """A progress bar that shows nothing (the tqdm calls _run_parallel makes)."""
+
+    def set_postfix_str(self, *args, **kwargs):
+        pass
+
+    def update(self, n):
+        pass
+
+
 def _schedule(params, folder, cores: int, capacity):
     """_run_parallel on a stand-in executor that finishes the oldest point first (each as failed):
     ``[(ground, speed, points in flight before it, its Jacobian processes)]`` in submission order."""
@@ -286,12 +296,6 @@ def _schedule(params, folder, cores: int, capacity):
             pending.append((future, point))
             return future
 
-    class Bar:
-        def set_postfix_str(self, *args, **kwargs):
-            pass
-
-        def update(self, n):
-            pass
 
     real_wait = cf.wait
 
@@ -302,7 +306,7 @@ def _schedule(params, folder, cores: int, capacity):
 
     cf.wait = finish_oldest
     try:
-        _run_parallel(walks, asdict(params), folder, Bar(), [p.key for p in study_points(params)], Executor(),
+        _run_parallel(walks, asdict(params), folder, _NoBar(), [p.key for p in study_points(params)], Executor(),
                       cores=cores, capacity=capacity)
     finally:
         cf.wait = real_wait
@@ -353,16 +357,10 @@ def test_a_dead_worker_is_recorded_against_its_point_and_the_study_goes_on(tmp_p
     for name in ("points", "gaits"):
         (tmp_path / name).mkdir()
 
-    class Bar:
-        def set_postfix_str(self, *args, **kwargs):
-            pass
-
-        def update(self, n):
-            pass
 
     pool = _LocalPool(2)
     try:
-        _run_parallel(walks, asdict(params), tmp_path, Bar(), [p.key for p in study_points(params)], pool, cores=2,
+        _run_parallel(walks, asdict(params), tmp_path, _NoBar(), [p.key for p in study_points(params)], pool, cores=2,
                       capacity=2, task=rigid_dies)
     finally:
         pool.close()
@@ -423,12 +421,6 @@ def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
 
     params = StudyParameters(grounds=("rigid", "peat"), speeds=(2.0,), seeds="")
 
-    class Bar:
-        def set_postfix_str(self, *args, **kwargs):
-            pass
-
-        def update(self, n):
-            pass
 
     def run(folder, by_signal):
         walks = [_ChainWalk(c, None, {}, folder) for c in study_chains(params)]
@@ -450,7 +442,7 @@ def test_points_lost_with_a_broken_pool_run_again_one_at_a_time(tmp_path):
                 return "exit code -9 (SIGKILL: the out-of-memory killer?)" if by_signal else "exit code 1", by_signal
 
         with _pool_breaks_when(pending, lambda point: point.ground == "rigid"):  # the rigid point kills its worker
-            _run_parallel(walks, asdict(params), folder, Bar(), [p.key for p in study_points(params)], Pool(),
+            _run_parallel(walks, asdict(params), folder, _NoBar(), [p.key for p in study_points(params)], Pool(),
                           cores=2, capacity=2)
         return log, {r["ground"]: r for r in load_table(folder)}
 
@@ -496,16 +488,10 @@ def test_a_pool_broken_at_a_submit_is_renewed_and_keeps_the_point(tmp_path):
             self.renewed += 1
             return "exit code -9 (SIGKILL: the out-of-memory killer?)", True
 
-    class Bar:
-        def set_postfix_str(self, *args, **kwargs):
-            pass
-
-        def update(self, n):
-            pass
 
     pool = Pool()
     with _pool_breaks_when(pending, lambda point: pool.renewed == 0):  # the first wait only
-        _run_parallel(walks, asdict(params), tmp_path, Bar(), [p.key for p in study_points(params)], pool,
+        _run_parallel(walks, asdict(params), tmp_path, _NoBar(), [p.key for p in study_points(params)], pool,
                       cores=2, capacity=2)
     assert log == [("rigid", 0), ("peat", 0), ("rigid", 1), ("peat", 2), ("rigid", 2)]
     assert sorted(r["reason"] for r in load_table(tmp_path)) == ["stand-in", "stand-in"]
