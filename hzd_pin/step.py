@@ -19,6 +19,7 @@ Integrators come from a registry (``METHODS``); the defaults were chosen by
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,6 +117,21 @@ def check_evaluation_budget(budget) -> None:
         raise ValueError(f"evaluation_budget must be an integer >= 1, got {budget!r}")
 
 
+_PASSED_ON: dict = {}  # warnings' "once per location" registry of _pass_through
+
+
+def _is_lsoda_warning(w) -> bool:
+    """One of the messages scipy's LSODA wrapper issues as a ``UserWarning`` when it fails."""
+    return issubclass(w.category, UserWarning) and str(w.message).lstrip().lower().startswith("lsoda")
+
+
+def _pass_through(caught) -> None:
+    """Issue again the recorded warnings that :func:`budgeted_solve_ivp` does not take over."""
+    for w in caught:
+        if not _is_lsoda_warning(w):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, registry=_PASSED_ON, source=w.source)
+
+
 class _BudgetExceeded(Exception):
     """Raised by a budgeted right-hand side; never leaves :func:`budgeted_solve_ivp`."""
 
@@ -146,7 +162,22 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, option: str = "StepOptions.
         return fun(t, y)
 
     try:
-        return solve_ivp(counted, t_span, y0, **kwargs)
+        # where the trajectory blows up (a trial point of an optimization far from any gait) the
+        # right-hand side overflows and LSODA gives up with "Unexpected istate in LSODA." after a
+        # UserWarning of its own: both are this result's failure, not the user's business on stderr
+        # (they reached a study's log), so numpy's floating-point warnings are off and LSODA's
+        # warning becomes the failed result's message; any other warning passes through
+        with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore",
+                                                                          divide="ignore"):
+            warnings.simplefilter("always")
+            sol = solve_ivp(counted, t_span, y0, **kwargs)
+        _pass_through(caught)
+        lsoda = [str(w.message) for w in caught if _is_lsoda_warning(w)]
+        if sol.status == 0 and not np.all(np.isfinite(sol.y)):
+            sol.status, sol.success, sol.message = -1, False, "the solution is not finite (the state overflowed)"
+        if not sol.success and lsoda:
+            sol.message = f"{sol.message} ({lsoda[-1].strip()})"
+        return sol
     except _BudgetExceeded:
         events = kwargs.get("events")
         n_events = 0 if events is None else (len(events) if isinstance(events, (list, tuple)) else 1)

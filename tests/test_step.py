@@ -198,6 +198,53 @@ def test_an_integration_over_its_evaluation_budget_is_a_failed_step(robot, guess
             StepOptions(evaluation_budget=bad)
 
 
+def test_a_blown_up_integration_is_a_quiet_failure(monkeypatch):
+    """Where the state blows up (an optimizer's trial point far from any gait) the integration
+    fails without numpy's overflow warnings on stderr; LSODA's own UserWarning becomes the failed
+    result's message (scipy's is only "Unexpected istate in LSODA."); other warnings pass through."""
+    import warnings
+
+    from scipy.integrate._ivp.ivp import OdeResult
+
+    from hzd_pin import step
+
+    def blows_up(t, y):
+        return np.exp(1e3 * y)  # overflows at the first evaluation: inf
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning that escapes fails the test
+        res = step.budgeted_solve_ivp(blows_up, (0.0, 1.0), [1.0], 10**6, method="RK45")
+    assert res.status == -1 and not res.success
+
+    def lsoda_fails(fun, t_span, y0, **kwargs):  # as scipy's LSODA does when its corrector fails
+        warnings.warn("lsoda: Repeated convergence failures (perhaps bad Jacobian or tolerances).", UserWarning)
+        return OdeResult(t=np.array([0.0]), y=np.array(y0, float)[:, None], status=-1, success=False,
+                         message="Unexpected istate in LSODA.")
+
+    monkeypatch.setattr(step, "solve_ivp", lsoda_fails)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = step.budgeted_solve_ivp(blows_up, (0.0, 1.0), [1.0], 10**6, method="LSODA")
+    assert res.message == ("Unexpected istate in LSODA. (lsoda: Repeated convergence failures (perhaps bad "
+                           "Jacobian or tolerances).)")
+
+    def nan_success(fun, t_span, y0, **kwargs):  # a "successful" run whose state is not finite
+        return OdeResult(t=np.array([0.0, 1.0]), y=np.array([[1.0, np.nan]]), status=0, success=True, message="ok")
+
+    monkeypatch.setattr(step, "solve_ivp", nan_success)
+    res = step.budgeted_solve_ivp(blows_up, (0.0, 1.0), [1.0], 10**6, method="LSODA")
+    assert res.status == -1 and not res.success and "not finite" in res.message
+
+    def other_warning(fun, t_span, y0, **kwargs):
+        warnings.warn("something else", UserWarning)
+        return OdeResult(t=np.array([0.0, 1.0]), y=np.array([[1.0, 2.0]]), status=0, success=True, message="ok")
+
+    monkeypatch.setattr(step, "solve_ivp", other_warning)
+    with pytest.warns(UserWarning, match="something else"):
+        res = step.budgeted_solve_ivp(blows_up, (0.0, 1.0), [1.0], 10**6, method="LSODA")
+    assert res.success
+
+
 def test_no_event_at_the_phase_start(stepped):
     """Both phases start on their guard surface's far side: no zero-length phase."""
     run, z0, res = stepped
