@@ -209,6 +209,104 @@ def test_force_jacobian_matches_fd(ground):
         assert_jacobian_matches_fd(lambda x: np.array(ground.force(*x)), point, ground.force_jacobian(*point))
 
 
+# The integrators' fast paths (scalar/arrays/in_contact, contact_partials[_at]) against central
+# differences of the force itself, entrywise.  Steps: h = 1e-6 dz (relative: dz spans 0.1-20 mm)
+# and h = 1e-6 for dx (m) and the rates (m/s).  Truncation of a central difference is
+# |F'''| h^2 / 6: relative (nu-1)(nu-2)/6 (h/dz)^2 < 1e-12 for the power laws, eta^2 h^2 / 6 <
+# 1e-12 for exp(eta dz_dot), zero in an argument the force is linear in.  Round-off is bounded
+# entrywise by FD_NOISE eps (|F(x+h)| + |F(x-h)|) / (2h) (a few ulps per force evaluation), which
+# also covers a structurally zero partial.  FD_RTOL = 1e-6 is then >= 1e4 x the truncation, and
+# 1e-5 x the error of a wrong formula (a dropped factor nu, a sign: O(1) relative).
+FD_RTOL = 1e-6
+FD_NOISE = 8.0
+
+
+def fd_partials(force, args, rel_step_arg):
+    """Central differences of ``force(*args)`` in each argument (scalars or arrays, broadcast)
+    and their round-off bounds, ``[(dF/d arg_j, noise_j), ...]``.  Argument ``rel_step_arg`` (the
+    penetration dz > 0 or < 0) gets the relative step 1e-6 |dz|, the others the step 1e-6."""
+    out = []
+    for j, a in enumerate(args):
+        h = 1e-6 * np.abs(a) if j == rel_step_arg else 1e-6
+        up = [b + h if k == j else b for k, b in enumerate(args)]
+        down = [b - h if k == j else b for k, b in enumerate(args)]
+        f_up, f_down = np.asarray(force(*up), dtype=float), np.asarray(force(*down), dtype=float)
+        noise = FD_NOISE * np.finfo(float).eps * (np.abs(f_up) + np.abs(f_down)) / (2 * h)
+        out.append(((f_up - f_down) / (2 * h), noise))
+    return out
+
+
+def assert_partials_match_fd(analytic, force, args, rel_step_arg):
+    """Each analytic partial (one per argument) equals the central difference of ``force``,
+    entrywise, within FD_RTOL |FD| + round-off."""
+    assert len(analytic) == len(args)
+    for j, (value, (numeric, noise)) in enumerate(zip(analytic, fd_partials(force, args, rel_step_arg))):
+        err = np.abs(np.asarray(value, dtype=float) - numeric)
+        assert np.all(err <= FD_RTOL * np.abs(numeric) + noise), (
+            f"d/d arg {j}: analytic {value} vs FD {numeric} (max error {np.max(err):.3e})")
+
+
+@pytest.mark.parametrize("law", NORMALS, ids=lambda law: f"{law.model}")
+def test_normal_scalar_and_arrays_match_fd_of_the_force(law):
+    """``scalar`` and ``arrays`` (the integrators' paths) return Fz and dFz/d dz, dFz/d dz_dot:
+    against central differences of ``law(dz, dz_dot)`` (tolerance: see FD_RTOL)."""
+    pts = random_contact_points(20, seed=2)
+    for _, dz, _, dzd in pts:
+        fz, *partials = law.scalar(float(dz), float(dzd))
+        assert fz == pytest.approx(law(dz, dzd), rel=1e-14)
+        assert_partials_match_fd(partials, law, (dz, dzd), rel_step_arg=0)
+    dz, dzd = pts[:, 1].copy(), pts[:, 3]
+    dz[::5] *= -1.0  # some out of contact: force and partials 0 on both sides
+    fz, *partials = law.arrays(dz, dzd)
+    np.testing.assert_allclose(fz, law(dz, dzd), rtol=1e-14, atol=0)
+    assert_partials_match_fd(partials, law, (dz, dzd), rel_step_arg=0)
+
+
+def test_tangential_fast_paths_match_fd_of_the_force():
+    """SilvaTangential ``scalar``, ``arrays`` and ``in_contact`` return Fx and dFx/d(dx, dz,
+    dx_dot): against central differences of ``SILVA_T(dx, dz, dx_dot)`` in contact; out of the
+    ground ``in_contact`` (the contact branch continued) against differences of its own force
+    (tolerance: see FD_RTOL)."""
+    def continued(dx, dz, dxd):
+        return SILVA_T.in_contact(dx, dz, dxd)[0]
+
+    pts = random_contact_points(20, seed=3)
+    for dx, dz, dxd, _ in pts:
+        for path in (SILVA_T.scalar, SILVA_T.in_contact):
+            fx, *partials = path(float(dx), float(dz), float(dxd))
+            assert fx == pytest.approx(SILVA_T(dx, dz, dxd), rel=1e-14)
+            assert_partials_match_fd(partials, SILVA_T, (dx, dz, dxd), rel_step_arg=1)
+        assert_partials_match_fd(SILVA_T.in_contact(dx, -dz, dxd)[1:], continued, (dx, -dz, dxd), rel_step_arg=1)
+    dx, dz, dxd = pts[:, 0], pts[:, 1].copy(), pts[:, 2]
+    dz[::5] *= -1.0
+    fx, *partials = SILVA_T.arrays(dx, dz, dxd)
+    np.testing.assert_allclose(fx, SILVA_T(dx, dz, dxd), rtol=1e-14, atol=0)
+    assert_partials_match_fd(partials, SILVA_T, (dx, dz, dxd), rel_step_arg=1)
+
+
+@pytest.mark.parametrize("ground", [peat_silva(), load_ground("peat"), CompliantGround("hertz", 0.6, HERTZ_N, SILVA_T)],
+                         ids=lambda g: g.name)
+def test_contact_partials_match_fd_of_the_ground_force(ground):
+    """CompliantGround.contact_partials (scalar), contact_partials_at (arrays) -- the stance
+    fields' inputs -- and contact_force: [Fx, Fz] and d[Fx, Fz]/d(dx, dz, dx_dot, dz_dot) against
+    central differences of ``ground.force`` (tolerance: see FD_RTOL)."""
+    def check(F, dF, point):
+        np.testing.assert_allclose(F, ground.force(*point), rtol=1e-14, atol=0)
+        for row in (0, 1):
+            assert_partials_match_fd(dF[row], lambda *a: ground.force(*a)[row], point, rel_step_arg=1)
+
+    def from_partials(fx, fz, fx_dx, fx_dz, fx_dxd, fz_dz, fz_dzd):
+        zero = 0.0 * fz
+        return [fx, fz], [[fx_dx, fx_dz, fx_dxd, zero], [zero, fz_dz, zero, fz_dzd]]
+
+    pts = random_contact_points(20, seed=4)
+    for point in pts:
+        check(*from_partials(*ground.contact_partials(*map(float, point))), tuple(point))
+        check(*ground.contact_force(*map(float, point)), tuple(point))
+    pts[::5, 1] *= -1.0  # some out of contact
+    check(*from_partials(*ground.contact_partials_at(*pts.T)), tuple(pts.T))
+
+
 def test_partials_near_touchdown_are_finite_and_documented():
     # dz -> 0+: exponential/hertz slopes vanish (slowly, like dz**(nu-1)) for nu > 1;
     # Silva's grows like dz**-0.1, returned unclamped

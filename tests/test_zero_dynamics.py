@@ -6,16 +6,29 @@ import pytest
 from conftest import make_runner as runner_for
 from fd import assert_jacobian, numerical_jacobian
 from hzd_pin import bezier
-from hzd_pin.ground import load_ground
+from hzd_pin.ground import CompliantGround, HertzNormal, load_ground
 from hzd_pin.posture import PostureMap, PostureTable, _flatten, rotation
 from hzd_pin.robot import GRAVITY
+from hzd_pin.step import HybridRunner
 from hzd_pin.transitions import (compliant_landing, compliant_takeoff, inelastic_impact, relabel, rigid_landing,
                                  rigid_takeoff)
 from hzd_pin.virtual_constraints import VirtualConstraint
 
+COMPLIANT_GROUNDS = ["peat", "peat_silva", "hertz"]  # exponential, Silva and Hertz normal laws
 
 
+def stance_ground(name):
+    """A packaged ground, or ``"hertz"``: a Hertz normal law (K = 2e5 N/m^1.5, nu = 3/2) with
+    peat's tangential law and mu, so that every normal law is exercised."""
+    if name != "hertz":
+        return load_ground(name)
+    peat = load_ground("peat")
+    return CompliantGround("hertz", peat.mu, HertzNormal(K=2e5), peat.tangential)
 
+
+def stance_runner(robot, guess, name):
+    """The heuristic controller on :func:`stance_ground` ``(name)``."""
+    return HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight, stance_ground(name))
 
 
 def in_contact_state(runner, penetration=0.004, xdot=2.0, zdot=-0.3, x=-0.05, theta=0.08, theta_dot=0.4):
@@ -112,10 +125,10 @@ def test_posture_cache_shares_tables_by_alpha_not_by_xi(robot, guess):
     assert len(cache._entries) == 2 and cache.misses == 3  # the new SSP table evicted the oldest entry
 
 
-@pytest.mark.parametrize("ground", ["peat", "peat_silva"])
+@pytest.mark.parametrize("ground", COMPLIANT_GROUNDS)
 def test_compliant_stance_is_the_full_order_dynamics(robot, guess, ground):
     """z_s matches Pinocchio's coordinates and momenta; f matches Newton-Euler of the full model."""
-    run = runner_for(robot, guess, ground)
+    run = stance_runner(robot, guess, ground)
     z = in_contact_state(run)
     f = run.ssp(0.0, z)
     fs = run.ssp.full_state(z)
@@ -126,7 +139,7 @@ def test_compliant_stance_is_the_full_order_dynamics(robot, guess, ground):
     np.testing.assert_allclose(qf[3:], run.vc_ssp.reference(z[0])[0], atol=1e-14)  # on the manifold: y = 0
     # the ground force is the law at the foot's deformation (GAIT_FORMAT.md conventions)
     foot, foot_v = robot.foot_position(fs.q, "foot1"), robot.foot_velocity(fs.q, fs.v, "foot1")
-    law = load_ground(ground)
+    law = stance_ground(ground)
     np.testing.assert_allclose(fs.force, law.force(foot[0], -foot[1], foot_v[0], -foot_v[1]), rtol=1e-12)
     # equations of motion and the CoM / centroidal rates
     M, h = robot.mass_matrix(fs.q), robot.nonlinear_effects(fs.q, fs.v)
@@ -139,9 +152,14 @@ def test_compliant_stance_is_the_full_order_dynamics(robot, guess, ground):
     assert f[5] == pytest.approx(d[1] * fs.force[0] - d[0] * fs.force[1], rel=1e-12)
 
 
-@pytest.mark.parametrize("ground", ["peat", "peat_silva"])
+@pytest.mark.parametrize("ground", COMPLIANT_GROUNDS)
 def test_compliant_stance_jacobians(robot, guess, ground):
-    run = runner_for(robot, guess, ground)
+    """The stance field's Jacobian (it uses the ground's contact_partials) against central
+    differences, on each normal law.  FD error relative to a row's scale: truncation
+    |F'''| h^2 / 6 / |F'|, for Hertz |(nu-1)(nu-2)|/6 (h/dz)^2 = 2.6e-9 at dz = 4 mm, h = 1e-6
+    (measured 2.6e-9, the largest; Silva 0.6e-9, exponential 1.2e-9); round-off eps |f| / h
+    ~ 7e-7 N/m against row scales >= 1e4 N/m.  rtol 1e-7 is 40x the worst."""
+    run = stance_runner(robot, guess, ground)
     z = in_contact_state(run)
     scale = np.abs(numerical_jacobian(lambda y: run.ssp(0.0, y), z)).max()
     assert_jacobian(lambda y: run.ssp(0.0, y), z, run.ssp.jacobian(0.0, z), rtol=1e-7)
@@ -207,7 +225,11 @@ def test_rigid_stance_pins_the_foot_and_conserves_nothing_else(robot, guess, xi)
     np.testing.assert_allclose(robot.foot_position(fs.q, "foot1"), 0.0, atol=1e-14)
     np.testing.assert_allclose(robot.foot_velocity(fs.q, fs.v, "foot1"), 0.0, atol=1e-13)
     J = robot.foot_jacobian(fs.q, "foot1")
-    np.testing.assert_allclose(J @ fs.a + robot.foot_drift(fs.q, fs.v, "foot1"), 0.0, atol=1e-6)
+    # pinned foot, acceleration level: J a + Jdot v = 0 to rounding.  The lift goes through solves
+    # of condition ~2e3 (M and the KKT matrix with J), so the residual is ~ eps * 2e3 * max|a| =
+    # 5e-13 max|a| at worst (measured: 3e-16 max|a|, |a| ~ 100); 1e-10 max|a| allows 200x that.
+    np.testing.assert_allclose(J @ fs.a + robot.foot_drift(fs.q, fs.v, "foot1"), 0.0,
+                               rtol=0, atol=1e-10 * np.abs(fs.a).max())
     M, h = robot.mass_matrix(fs.q), robot.nonlinear_effects(fs.q, fs.v)
     np.testing.assert_allclose(M @ fs.a + h, robot.actuation_matrix(1) @ fs.tau + J.T @ fs.force, atol=1e-9)
     # L is the angular momentum about the pinned foot, and Ldot = m g xi
@@ -307,15 +329,14 @@ def test_posture_table_terms_are_the_asked_rows(robot, guess):
 
 
 # ----------------------------------------------------- batched stance field
-@pytest.mark.parametrize("ground", ["peat", "peat_silva"])
+@pytest.mark.parametrize("ground", COMPLIANT_GROUNDS)
 def test_batched_stance_field_is_each_columns_field(robot, guess, ground):
     """CompliantStanceBatch evaluates eq. (13) and its Jacobian of every column (own Bezier
     coefficients, normalisation and state) as the column's own CompliantStance does: in and out of
     contact, and for a column outside the posture tables' domain (its exact map)."""
-    from hzd_pin.step import HybridRunner
     from hzd_pin.zero_dynamics import CompliantStanceBatch
 
-    law = load_ground(ground)
+    law = stance_ground(ground)
     runs = [HybridRunner(robot, np.asarray(guess.alpha_ssp) + 0.01 * k, guess.alpha_flight,
                          np.asarray(guess.xi_ssp) + [0.002 * k, 0.0], guess.xi_flight, law) for k in range(4)]
     Z = np.array([in_contact_state(runs[0], penetration=0.004), in_contact_state(runs[1], penetration=-0.002),
