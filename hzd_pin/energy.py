@@ -27,7 +27,8 @@ legs), so the four terms sum to zero.  The terms:
     ``E(end) - E(start) = W_act+ + W_act- + W_ground - E_impact + E_takeoff``.
 
 The integrals are composite Gauss-Legendre quadratures on the integrators' dense output
-(the same nodes as the CoT, :func:`hzd_pin.gait_builder.phase_work`).  The residual of the
+(the same nodes as the CoT, :func:`hzd_pin.gait_builder.phase_work`; the actuators' positive and negative
+parts by :func:`hzd_pin.gait_builder.signed_parts`).  The residual of the
 balance measures quadrature, integration and periodicity error together.
 """
 

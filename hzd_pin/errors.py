@@ -6,11 +6,15 @@ parameter, gait file of another version, ...) is raised as a subclass of
 to do.  The CLI turns these into one line on stderr and a non-zero exit.
 """
 
-__all__ = ["HzdPinError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError", "SimulationFormatError", "OutputError"]
+__all__ = ["HzdPinError", "ParameterError", "UrdfError", "TopologyError", "GroundModelError", "GaitFormatError", "SimulationFormatError", "OutputError"]
 
 
 class HzdPinError(Exception):
     """Base class of all user-facing hzd-pin errors."""
+
+
+class ParameterError(HzdPinError, ValueError):
+    """An option or argument is out of range or of the wrong type."""
 
 
 class UrdfError(HzdPinError):

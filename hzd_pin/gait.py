@@ -362,6 +362,12 @@ class Gait:
     trajectory: Trajectory
     extra: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        """A summary (the dataclass's own repr printed every trajectory sample)."""
+        return (f"Gait({self.ground.get('kind')} ground, {self.speed:g} m/s, CoT {self.cost_of_transport:.5f}, "
+                f"step {self.step_length:.3f} m, t_ssp {self.t_ssp:.3f} s, t_flight {self.t_flight:.3f} s, "
+                f"max |Lambda| {self.floquet.get('max_abs', float('nan')):.5f}, {len(self.trajectory.t)} samples)")
+
     def __post_init__(self):
         for key in _OBJECT_KEYS:
             value = getattr(self, key)

@@ -19,7 +19,7 @@ from .gait import Gait, Trajectory, robot_record
 from .robot import GRAVITY
 from .step import HybridRunner, StepResult, sample_step
 
-__all__ = ["cost_of_transport", "phase_work", "gauss_legendre_nodes", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
+__all__ = ["cost_of_transport", "phase_work", "signed_parts", "gauss_legendre_nodes", "build_gait", "gait_parameters", "Z_SSP_COORDINATES", "Z_FLIGHT_COORDINATES"]
 
 QUADRATURE_PANELS = 200  # per phase; the positive part max(0, P) kinks where a power changes sign
 QUADRATURE_ORDER = 5  # Gauss-Legendre points per panel
@@ -53,13 +53,74 @@ def gauss_legendre_nodes(duration: float, panels: int = QUADRATURE_PANELS, point
 
 def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = QUADRATURE_PANELS,
                points: int = QUADRATURE_ORDER, exact: bool = True) -> tuple[float, float]:
-    """``(positive, negative)`` actuator work (J) of one phase: composite Gauss-Legendre
-    (``panels`` x ``points``) of the joint powers ``u_i qdot_b,i`` (paper signs) on the phase's
-    dense solution ``sol``, positive and negative parts taken joint by joint.  ``exact``: the
+    """``(positive, negative)`` actuator work (J) of one phase: the joint powers ``u_i qdot_b,i``
+    (paper signs) at the composite Gauss-Legendre nodes (``panels`` x ``points``) of the phase's
+    dense solution ``sol``, positive and negative parts taken joint by joint (:func:`signed_parts`).  ``exact``: the
     postures from Pinocchio, else from the phase's Chebyshev table (equal to ~1e-13, faster)."""
-    times, w = gauss_legendre_nodes(duration, panels, points)
+    times, _ = gauss_legendre_nodes(duration, panels, points)
     P = phase.joint_powers(sol(times)[:phase.dim], exact=exact)  # one call each: the dense output, the posture
-    return float(w @ np.maximum(P, 0.0).sum(axis=1)), float(w @ np.minimum(P, 0.0).sum(axis=1))
+    return signed_parts(P, duration, panels, points)
+
+
+# sub-intervals per panel in which signed_parts brackets the sign changes of a panel's polynomial
+SIGN_SCAN = 16
+
+
+@functools.lru_cache(maxsize=8)
+def _panel_tables(points: int):
+    """For :func:`signed_parts`: the matrix from the values at the ``points`` Gauss-Legendre nodes
+    of [-1, 1] to the power coefficients of their interpolating polynomial, the scan grid, and the
+    matrices from node values to the polynomial and to its antiderivative on that grid."""
+    nodes, _ = _leggauss(points)
+    to_coefficients = np.linalg.inv(np.vander(nodes, points, increasing=True))
+    grid = np.linspace(-1.0, 1.0, SIGN_SCAN + 1)
+    k = np.arange(points)
+    values = (grid[:, None] ** k) @ to_coefficients
+    antiderivative = (grid[:, None] ** (k + 1) / (k + 1)) @ to_coefficients
+    for a in (to_coefficients, grid, values, antiderivative):
+        a.flags.writeable = False
+    return to_coefficients, grid, values, antiderivative
+
+
+def signed_parts(P, duration: float, panels: int, points: int) -> tuple[float, float]:
+    """``(int sum_i max(0, P_i) dt, int sum_i min(0, P_i) dt)`` over ``[0, duration]`` from the
+    joint powers ``P`` (panels * points, joints) at the nodes of :func:`gauss_legendre_nodes`: the
+    positive and negative work of eq. (17), joint by joint.
+
+    Gauss-Legendre quadrature of ``max(0, P)`` itself loses its order at every sign change (the
+    kink): on the bundled rigid gaits the optimizer's 10 x 4 nodes missed 1.0-1.7 % of the
+    positive work.  Here each panel's powers are replaced by the polynomial through its nodes (its
+    integral is the Gauss-Legendre sum: the net work is unchanged), whose sign changes are bracketed
+    on a grid of SIGN_SCAN sub-intervals and found by Newton's method, and the positive and negative
+    parts of that polynomial are integrated exactly (measured on the bundled gaits against 2000 x 5
+    nodes: 10 x 4 within 2.2e-4 of the positive work, 200 x 5 within 3e-9).  Smooth in the node
+    values where the roots are simple, as the optimizer's finite differences need."""
+    to_coefficients, grid, on_grid, antiderivative = _panel_tables(points)
+    nodal = np.asarray(P, float).reshape(panels, points, -1).transpose(0, 2, 1).reshape(-1, points)
+    p = nodal @ on_grid.T  # (panel x joint, grid)
+    F = nodal @ antiderivative.T
+    pieces = np.abs(np.diff(F, axis=1))
+    absolute = pieces.sum(axis=1)
+    m, k = np.nonzero(p[:, :-1] * p[:, 1:] < 0.0)  # a sign change in that sub-interval
+    if m.size:
+        c = nodal[m] @ to_coefficients.T  # power coefficients, lowest first
+        lo, hi = grid[k], grid[k + 1]
+        r = lo - p[m, k] * (hi - lo) / (p[m, k + 1] - p[m, k])  # the secant's root, then Newton
+        degree = points - 1
+        for _ in range(4):
+            value, slope = np.full_like(r, c[:, degree]), np.zeros_like(r)
+            for j in range(degree - 1, -1, -1):  # Horner, with the derivative
+                slope = slope * r + value
+                value = value * r + c[:, j]
+            r = np.clip(r - value / np.where(slope != 0.0, slope, 1.0), lo, hi)
+        F_root = np.zeros_like(r)
+        for j in range(degree, -1, -1):
+            F_root = F_root * r + c[:, j] / (j + 1)
+        F_root *= r
+        np.add.at(absolute, m, np.abs(F_root - F[m, k]) + np.abs(F[m, k + 1] - F_root) - pieces[m, k])
+    net = F[:, -1] - F[:, 0]
+    half = 0.5 * duration / panels  # dt per unit of the panel's variable on [-1, 1]
+    return float(0.5 * (absolute + net).sum() * half), float(0.5 * (net - absolute).sum() * half)
 
 
 def cost_of_transport(runner: HybridRunner, step: StepResult) -> dict:

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ParameterError
+
 __all__ = ["HeuristicGait", "heuristic_gait", "REFERENCE_SPEED"]
 
 TORSO_PITCH = 0.1  # rad, slight forward lean of running
@@ -59,7 +61,8 @@ def _bump(n: int = 7) -> np.ndarray:
 def heuristic_gait(speed: float = REFERENCE_SPEED) -> HeuristicGait:
     """A hand-made running step at ``speed`` (m/s); the flight length scales with speed."""
     if not 0.5 <= speed <= 5.0:
-        raise ValueError(f"speed must be in [0.5, 5] m/s, got {speed}")
+        raise ParameterError(f"a cold start (the hand-made initial gait) needs a speed in [0.5, 5] m/s, got {speed}; "
+                             "warm-start from a gait file for other speeds (--init GAIT.json)")
     th = TORSO_PITCH
     td = _posture(THIGH_TD, KNEE_TD, th)
     to = _posture(THIGH_TO, KNEE_TO, th)

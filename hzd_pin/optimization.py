@@ -54,6 +54,7 @@ from scipy.linalg import expm
 from scipy.optimize import BFGS, NonlinearConstraint, minimize
 from threadpoolctl import threadpool_limits
 
+from .errors import ParameterError
 from .floquet import STABILITY_ROW_NAMES, STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
 from .gait_builder import phase_work
 from .posture import SWING_TERMS, PostureCache
@@ -160,6 +161,7 @@ RATE_FD_STEP = 1e-6  # s; rigid ground: central difference of the contact force 
 # N/m; dF_z/d dz at dz = SURFACE_LIMIT_DZ (1e-300 m) classifies how a normal law starts: below
 # ONSET_ZERO it starts flat (dz**nu, nu > 1: 1e-300**0.14 ~ 1e-43), above ONSET_INFINITE infinitely steep
 ONSET_ZERO, ONSET_INFINITE = 1e-6, 1e20
+METHODS = ("SLSQP", "trust-constr")  # scipy.optimize.minimize methods (OptimizationOptions.method)
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
@@ -220,7 +222,7 @@ class OptimizationOptions:
     # compliant ground: the SSP block's Bezier and initial-state columns of a Jacobian integrated
     # together, one LSODA call on all of them (GaitProblem._batch_plan, _batched_columns); False
     # (default): one per column.  Measured (session 13, peat, a machine ~2x slower than session 12's):
-    # one Jacobian 5.17 -> 3.71 s serial, 4.24 -> 3.47 s on 2 processes, its columns more accurate --
+    # one Jacobian 5.17 -> 3.71 s serial, 4.24 -> 3.47 s on 2 processes, its columns more accurate far from feasible (less so in the h_Lambda rows at the bundled gait, test_batched_ssp_columns_are_as_accurate_as_one_by_one) --
     # but the optimizer's path moves with them: warm start 2.1 -> 2.0 m/s 70.0 -> 135.2 s (18 -> 29
     # iterations, CoT 0.1750 -> 0.1738), the peat chain 2.0..2.3 m/s 584 -> 708 s of work (91 -> 126
     # iterations, 13 % less per iteration; CoT +0.2 % at 2.1, -0.6 % at 2.2, -3.2 % at 2.3 m/s).
@@ -229,6 +231,37 @@ class OptimizationOptions:
     # processes that share the finite-difference columns of one Jacobian (this one + forked copies;
     # POSIX only, else 1).  1 in studies, whose workers are already one optimization per core
     jacobian_workers: int = 1
+
+    def __post_init__(self):
+        """One-line :class:`~hzd_pin.errors.ParameterError` for a setting out of range or of the wrong
+        type (before any computation: a misspelt method used to fail after the warm start's restoration)."""
+        if self.method not in METHODS:
+            raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.max_floquet is not None and not (_is_real(self.max_floquet) and 0.0 < self.max_floquet < np.inf):
+            raise ParameterError(f"max_floquet must be a number > 0 (None: no stability constraint), got "
+                                 f"{self.max_floquet!r}")
+        for name in ("max_iterations", "jacobian_workers", "floquet_row_refresh"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1):
+                raise ParameterError(f"{name} must be an integer >= 1, got {value!r}")
+        if not (isinstance(self.stall_window, (int, np.integer)) and not isinstance(self.stall_window, bool)
+                and self.stall_window >= 0):
+            raise ParameterError(f"stall_window must be an integer >= 0, got {self.stall_window!r}")
+        for name in ("tolerance", "objective_scale", "constraint_tolerance"):
+            value = getattr(self, name)
+            if not (_is_real(value) and 0.0 < value < np.inf):
+                raise ParameterError(f"{name} must be a number > 0, got {value!r}")
+        for name in ("swing_clearance", "floquet_backoff", "stall_rtol", "min_flight_time"):
+            value = getattr(self, name)
+            if not (_is_real(value) and 0.0 <= value < np.inf):
+                raise ParameterError(f"{name} must be a number >= 0, got {value!r}")
+        if not isinstance(self.step, StepOptions):
+            raise ParameterError(f"step must be a StepOptions, got {type(self.step).__name__}")
+
+
+def _is_real(value) -> bool:
+    """A real number (not a bool, not a string)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -258,8 +291,12 @@ class GaitProblem:
     """
 
     def __init__(self, robot, ground, speed: float, options: OptimizationOptions = OptimizationOptions()):
-        if not 0.3 <= speed <= 6.0:
-            raise ValueError(f"speed must be in [0.3, 6] m/s, got {speed}")
+        if not (_is_real(speed) and 0.3 <= speed <= 6.0):
+            raise ParameterError(f"speed must be in [0.3, 6] m/s, got {speed!r}")
+        if not isinstance(options, OptimizationOptions):
+            raise ParameterError(f"options must be an OptimizationOptions, got {type(options).__name__}")
+        if getattr(ground, "kind", None) not in ("rigid", "compliant"):
+            raise ParameterError(f"ground must be a ground model (hzd_pin.ground.load_ground(...)), got {ground!r}")
         self.robot, self.ground, self.speed, self.options = robot, ground, float(speed), options
         self.kind = ground.kind
         self.layout = ShootingLayout(2 if self.kind == "rigid" else 6)
@@ -978,8 +1015,6 @@ def _stage(name: str, result: "OptimizationResult") -> dict:
             "cost_of_transport": result.cot, "converged": bool(result.success)}
 
 
-METHODS = ("SLSQP", "trust-constr")
-
 
 def _constraint_names(problem: GaitProblem) -> tuple[list, list]:
     n_s = problem.layout.n_ssp
@@ -1216,8 +1251,6 @@ def optimize_gait(problem: GaitProblem, x0, progress=None) -> OptimizationResult
     went on to 0.185 in 60 iterations).
     """
     opts = problem.options
-    if opts.method not in METHODS:
-        raise ValueError(f"unknown method {opts.method!r}; valid: {', '.join(METHODS)}")
     result = _optimize_once(problem, x0, progress, opts.max_iterations, 0)
     for _ in range(SLSQP_RESTARTS):
         left = opts.max_iterations - result.iterations
@@ -1309,7 +1342,7 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
         # ground from which it did not return): stop once it stays far out for a while
         diverged = (best["y"] is not None and len(history) >= DIVERGED_WINDOW
                     and all(v > DIVERGED_VIOLATION for _, v in history[-DIVERGED_WINDOW:]))
-        state["diverged"] = diverged
+        state["diverged"], state["stalled"] = diverged, stalled
         return bool(stalled or diverged)
 
     def slsqp_callback(y):
@@ -1343,7 +1376,13 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
             x = polished
             viol, worst = violations(problem, x)
     success = viol <= opts.constraint_tolerance and problem.evaluate(x)["ok"]
-    return OptimizationResult(success, res.message, x, problem.evaluate(x)["cot"], viol,
+    message = res.message  # (scipy's for a callback stop: "`callback` raised `StopIteration`.")
+    if state.get("diverged"):
+        message = (f"stopped: the last {DIVERGED_WINDOW} iterates were beyond violation {DIVERGED_VIOLATION:g} "
+                   "(the divergence stop)")
+    elif state.get("stalled"):
+        message = "stopped: the CoT no longer improved (the stall rule, OptimizationOptions.stall_window / stall_rtol)"
+    return OptimizationResult(success, message, x, problem.evaluate(x)["cot"], viol,
                               state["iteration"], problem.evaluations, time.perf_counter() - t0, worst,
                               DIVERGED_STATUS if state.get("diverged") else int(getattr(res, "status", 0)))
 

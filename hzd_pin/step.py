@@ -403,8 +403,8 @@ class HybridRunner:
         z0 = np.asarray(z_ssp_plus, dtype=float).ravel()
         res = StepResult(False, "", "", z_ssp_plus=z0)
         if z0.shape != (self.ssp.dim,) or not np.all(np.isfinite(z0)):
-            self._fail(res, "bad_state", f"{STATUS['bad_state']}: expected {self.ssp.dim} finite values, "
-                                         f"got {z0.size}")
+            got = f"{z0.size} values" if z0.shape != (self.ssp.dim,) else f"non-finite values {z0.tolist()}"
+            self._fail(res, "bad_state", f"{STATUS['bad_state']}: expected {self.ssp.dim} finite values, got {got}")
             return res
         try:
             self._step(res, z0, variational)
@@ -751,7 +751,9 @@ def sample_step(runner: HybridRunner, step: StepResult, n_per_phase: int = SAMPL
 
     Returns a dict of arrays in the gait-file layout (GAIT_FORMAT.md ``trajectory``):
     ``t`` (N,), ``phase`` (N,) of "ssp"/"flight", ``q``, ``v``, ``a`` (N, 7), ``tau`` (N, 4)
-    (paper q_b order of this step's stance leg 1), ``force`` (N, 2).  Each phase has
+    (paper q_b order of this step's stance leg 1, and the paper's signs: the actuator torques u --
+    for a URDF whose joint axes are -y the file's torques about the URDF axes are ``-u``, which
+    :func:`hzd_pin.gait_builder.build_gait` applies), ``force`` (N, 2).  Each phase has
     ``n_per_phase`` samples including both ends; the boundary time appears twice.
     """
     if not step.success:

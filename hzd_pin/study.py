@@ -77,6 +77,8 @@ class StudyError(HzdPinError):
 # ------------------------------------------------------------------ parameters
 def parse_speeds(text: str) -> tuple[float, ...]:
     """``"1.8:3.3:0.1"`` (start:stop:step, stop included) or ``"2.0,2.5"`` -> speeds, m/s."""
+    if not isinstance(text, str):
+        raise StudyError(f"speeds must be a string like '1.8:3.3:0.1' or '2.0,2.5', got {text!r}")
     try:
         if ":" in text:
             start, stop, step = (float(v) for v in text.split(":"))
@@ -131,7 +133,17 @@ class StudyParameters:
         from .optimization import METHODS
 
         for name in ("grounds", "speeds", "max_floquet", "stiffness"):
-            object.__setattr__(self, name, tuple(getattr(self, name)))
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                raise StudyError(f"{name} must be a sequence (e.g. a tuple), got {value!r}"
+                                 + (f"; one: ({value!r},)" if not hasattr(value, "__iter__") or name == "grounds" else ""))
+            object.__setattr__(self, name, tuple(value))
+        if not all(isinstance(g, str) for g in self.grounds):
+            raise StudyError(f"grounds must be names or TOML paths (strings), got {list(self.grounds)}")
+        for name in ("speeds", "max_floquet", "stiffness"):
+            if not all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                       for v in getattr(self, name)):
+                raise StudyError(f"{name} must be numbers, got {list(getattr(self, name))}")
         object.__setattr__(self, "max_floquet", tuple(float(b) for b in self.max_floquet))
         if not self.grounds:
             raise StudyError("a study needs at least one ground")
@@ -693,7 +705,8 @@ def _settle_lost(executor, active: dict, lost, held: list, key_of, record_death)
     if not by_signal:
         raise StudyError(f"a worker process exited ({how}) while computing "
                          f"{', '.join(key_of(entry) for entry, _ in entries)}; the finished points are kept: "
-                         "re-run the same command to resume")
+                         "re-run the same command to resume (from a Python script: the workers import the "
+                         "script again, so run_study must be called under if __name__ == \"__main__\":)")
     if len(entries) == 1:
         (entry, started), = entries
         record_death(entry, how, time.perf_counter() - started)

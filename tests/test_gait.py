@@ -725,3 +725,10 @@ def test_the_bundled_urdf_is_found_without_a_checkout(tmp_path):
     found = resolve_urdf_path(gait, project_root=tmp_path)  # no robot/ folder there
     assert found == Path(hzd_pin.__file__).resolve().parent / "robot" / "five_link.urdf"
     check_urdf_matches(gait, found)
+
+
+def test_a_gait_prints_as_a_summary():
+    """repr(gait) is one line (the dataclass's own printed all 800 trajectory samples)."""
+    text = repr(load_gait(BUNDLED_GAITS / "compliant_2.0.json"))
+    assert text.startswith("Gait(compliant ground, 2 m/s, CoT 0.17") and text.endswith("800 samples)")
+    assert "\n" not in text and len(text) < 200

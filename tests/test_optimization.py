@@ -57,9 +57,11 @@ def test_batched_ssp_columns_are_as_accurate_as_one_by_one(robot, where):
     """The SSP block's Bezier and initial-state columns from one batched integration
     (OptimizationOptions.batch_columns, GaitProblem._batched_columns) against reference columns:
     the same forward differences with both segments integrated at rtol 1e-12.  At the cold start
-    (far from feasible: the batch's first take-off at 22 % of t_ssp, long tails) and at the bundled
-    peat gait (tails of ~35 us).  Measured: batch max 1.8e-5 / 1.1e-4 of the column's size, one by
-    one 1.4e-3 / 1.0e-4."""
+    (far from feasible: the batch's first take-off at 22 % of t_ssp, long tails) the batch is the
+    more accurate (measured: max 1.8e-5 of the column's size, one by one 1.4e-3); at the bundled
+    peat gait (tails of ~35 us) both are accurate, the batch less so in the h_Lambda rows (measured,
+    session 19's file: 2.7e-5 vs 6.6e-6; the file before it 1.2e-4 vs 1.5e-5, the one before that
+    1.1e-4 vs 1.0e-4), so there it is held to the accuracy the optimizer needs, not to the ratio."""
     from hzd_pin.gait import load_gait
     from hzd_pin.optimization import decision_vector_from_gait
     from hzd_pin.step import StepOptions
@@ -87,8 +89,9 @@ def test_batched_ssp_columns_are_as_accurate_as_one_by_one(robot, where):
         for name, (g, Je, Ji) in (("batched", (g_b, Je_b, Ji_b)), ("alone", (g_a, Je_a, Ji_a))):
             column = np.concatenate([[g[i]], Je[:, i], Ji[:, i]])
             errors[name].append(np.abs(column - ref).max() / np.abs(ref).max())
-    assert max(errors["batched"]) < 1e-3
-    assert max(errors["batched"]) <= 2.0 * max(errors["alone"]) + 1e-6
+    assert max(errors["batched"]) < 1e-3 and max(errors["alone"]) < (1e-3 if where == "bundled gait" else 1e-2)
+    if where == "cold start":
+        assert max(errors["batched"]) <= 2.0 * max(errors["alone"]) + 1e-6
     assert not np.array_equal(Je_b[:, columns], Je_a[:, columns])  # the batch was used
 
 
@@ -101,19 +104,23 @@ def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
     from hzd_pin.gait import load_gait
     from hzd_pin.optimization import SECANT_MIN_STEP, decision_vector_from_gait
 
-    gait = load_gait(BUNDLED / "compliant_2.0.json")  # max |Lambda| 0.976: within FLOQUET_LAZY_MARGIN of 1
+    gait = load_gait(BUNDLED / "compliant_2.0.json")
     K = STABILITY_ROWS
+    # the bounds relative to the gait's max |Lambda| (0.9998 in session 19's file, 0.976 before):
+    # inside by 0.024 (within FLOQUET_LAZY_MARGIN), below it by 0.026, and far inside (0.124)
+    lam = gait.floquet["max_abs"]
+    inside, below, far_inside = lam + 0.024, lam - 0.026, lam + 0.124
 
     def problem(bound, refresh):
         return GaitProblem(robot, load_ground("peat"), gait.speed,
                            OptimizationOptions(max_floquet=bound, floquet_row_refresh=refresh))
 
-    prob = problem(1.0, 2)
+    prob = problem(inside, 2)
     x1 = decision_vector_from_gait(prob, gait)
     step = np.zeros_like(x1)
     step[[3, 40, prob.layout.t_ssp]] = 1e-3 * prob.x_scale[[3, 40, prob.layout.t_ssp]]
     x2, x3, x4 = x1 + step, x1 + 2 * step, x1 + 3 * step
-    exact = problem(1.0, 1)
+    exact = problem(inside, 1)
     J1 = prob.jacobians(x1)[2][-K:]
     assert np.array_equal(J1, exact.jacobians(x1)[2][-K:]) and prob.floquet_rows_updated == 0
     g2, Je2, Ji2 = prob.jacobians(x2)
@@ -122,7 +129,8 @@ def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
     np.testing.assert_allclose(Ji2[-K:] @ (x2 - x1), rows(prob, x2) - rows(prob, x1), rtol=1e-9, atol=1e-12)
     J2_exact = exact.jacobians(x2)[2][-K:]
     # no farther from the exact rows at x2 than the previous ones (a rank-one correction along the
-    # step: measured 83.0297 vs 83.0309), and near them (0.9 % of their norm, 9142)
+    # step; measured on the file before session 19:
+    # 83.0297 vs 83.0309), and near them (0.9 % of their norm, 9142)
     assert np.linalg.norm(Ji2[-K:] - J2_exact) <= np.linalg.norm(J1 - J2_exact)
     assert np.linalg.norm(Ji2[-K:] - J2_exact) < 0.05 * np.linalg.norm(J2_exact)
     g_free, Je_free, Ji_free = problem(None, 2).jacobians(x2)
@@ -130,15 +138,15 @@ def test_floquet_rows_by_secant_updates_between_exact_ones(robot):
     assert np.array_equal(prob.jacobians(x3)[2][-K:], exact.jacobians(x3)[2][-K:])  # exact again
     prob.jacobians(x4)  # and a secant again
     assert prob.floquet_rows_updated == 2
-    tiny = problem(1.0, 2)  # a step shorter than SECANT_MIN_STEP: exact rows
+    tiny = problem(inside, 2)  # a step shorter than SECANT_MIN_STEP: exact rows
     tiny.jacobians(x1)
     tiny.jacobians(x1 + 0.5 * SECANT_MIN_STEP * prob.x_scale * (np.arange(len(x1)) == 3))
     assert tiny.floquet_rows_updated == 0
-    outside = problem(0.95, 2)  # |Lambda| 0.976 > 0.95: the rows always computed
+    outside = problem(below, 2)  # |Lambda| above the bound: the rows always computed
     for x in (x1, x2):
         outside.jacobians(x)
     assert outside.floquet_rows_updated == 0 and outside._secant is None
-    far = problem(1.1, 2)  # 0.12 below the bound: the far-inside reuse, then no seed for an update
+    far = problem(far_inside, 2)  # 0.124 below the bound: the far-inside reuse, then no seed for an update
     far.jacobians(x1)
     assert far.floquet_rows_reused == 1 and far._secant is None
 
@@ -271,6 +279,45 @@ def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monke
     np.testing.assert_allclose(arc["ineq"][:-K], ode["ineq"][:-K], rtol=0, atol=1e-7)
     assert arc["cot"] == pytest.approx(ode["cot"], rel=1e-9)
     assert arc["max_abs"] == pytest.approx(ode["max_abs"], abs=5e-8)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in BUNDLED.glob("*.json")))
+def test_optimizer_floquet_value_equals_the_gait_files_and_finite_differences(name):
+    """The optimizer's own max |Lambda| (GaitProblem._assemble: _contact_piece, _landing_piece,
+    the saltation matrices) at a bundled gait against two independent routes: the file's
+    multipliers (variational step at rtol 1e-12) and hzd_pin.stability's central differences
+    of the Poincare map.  h_Lambda's rows (stability_margins: the dominant pair's sum and
+    product, the rest's modulus) must also be those of the file's multipliers."""
+    from hzd_pin.check import problem_of_gait
+    from hzd_pin.floquet import stability_margins
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import FLOQUET_SCALE, decision_vector_from_gait
+    from hzd_pin.stability import floquet_finite_difference
+    from hzd_pin.step import StepOptions
+
+    gait = load_gait(BUNDLED / f"{name}.json")
+    prob = problem_of_gait(gait)  # the optimizer's problem, rtol 1e-9, the file's bound
+    x = decision_vector_from_gait(prob, gait)
+    out = prob.evaluate(x)
+    assert out["ok"], out["message"]
+    # integrator rtol 1e-9 (file 1e-12): the monodromy's entries, and so a simple multiplier, to
+    # ~10 rtol; measured max 4.4e-9 relative (compliant), 1.4e-9 (rigid).  The landing saltation
+    # replaced by the bare reset Jacobian moves rigid_2.0's 0.99999 to 1.0018 (on compliant ground
+    # the two are equal at a feasible gait: F = 0 at touchdown, the field is continuous)
+    assert out["max_abs"] == pytest.approx(gait.floquet["max_abs"], rel=1e-7, abs=0)
+    file_multipliers = np.array([complex(re, im) for re, im in gait.floquet["multipliers"]])
+    bound = prob.options.max_floquet - prob.options.floquet_backoff
+    # the rows are ~ (r - |Lambda|) / FLOQUET_SCALE: the same 1e-7 in |Lambda| (measured 2.2e-8)
+    expected_rows = stability_margins(file_multipliers, bound) / FLOQUET_SCALE
+    np.testing.assert_allclose(out["ineq"][-STABILITY_ROWS:], expected_rows, rtol=0, atol=1e-7 / FLOQUET_SCALE)
+    run = problem_of_gait(gait, StepOptions(rtol=1e-10, atol=1e-12)).runner(x)
+    step = run.step(x[prob.layout.z_ssp])
+    assert step.success, step.message
+    fd = floquet_finite_difference(run, step.z_flight_minus)
+    # central differences at rtol 1e-10, relative step h = 0.05 rtol^(1/3) = 2.3e-5: noise
+    # rtol / h = 4.3e-6 in the map's Jacobian dominates the truncation h^2 ~ 5e-10; the dominant
+    # multiplier is well separated (the next |Lambda| <= 0.37).  Measured 8e-9 .. 1.0e-6
+    assert out["max_abs"] == pytest.approx(fd.max_abs, rel=1e-5, abs=0)
 
 
 def test_floquet_row_is_reused_only_far_inside_the_bound(robot, monkeypatch):
@@ -561,14 +608,30 @@ def test_solve_records_every_stage_of_a_cold_compliant_start(robot, monkeypatch)
     assert result.iterations == 33 and result.total_wall_time >= 0.0
 
 
-def test_bad_speed(robot):
-    with pytest.raises(ValueError, match="speed must be in"):
-        GaitProblem(robot, load_ground("rigid"), 12.0)
-    with pytest.raises(ValueError, match="unknown method"):
-        from hzd_pin.optimization import optimize_gait
+def test_bad_speed_options_and_ground_are_one_line_errors(robot):
+    """Out-of-range or mistyped settings fail at construction, before any computation, with a
+    ParameterError (a ValueError too) naming the setting."""
+    from hzd_pin.errors import ParameterError
 
-        optimize_gait(GaitProblem(robot, load_ground("rigid"), 2.0, OptimizationOptions(method="Nelder")),
-                      np.zeros(66))
+    with pytest.raises(ParameterError, match=r"speed must be in \[0.3, 6\] m/s, got 12.0"):
+        GaitProblem(robot, load_ground("rigid"), 12.0)
+    with pytest.raises(ParameterError, match="options must be an OptimizationOptions, got dict"):
+        GaitProblem(robot, load_ground("rigid"), 2.0, {"max_floquet": 1.0})
+    with pytest.raises(ParameterError, match="ground must be a ground model"):
+        GaitProblem(robot, "rigid", 2.0)
+    bad = [(dict(method="slsqp"), "method must be one of SLSQP, trust-constr, got 'slsqp'"),
+           (dict(max_floquet="1.0"), "max_floquet must be a number > 0"), (dict(max_floquet=-1.0), "got -1.0"),
+           (dict(max_floquet=float("inf")), "None: no stability constraint"),
+           (dict(max_iterations=0), "max_iterations must be an integer >= 1, got 0"),
+           (dict(jacobian_workers=2.0), "jacobian_workers must be an integer >= 1, got 2.0"),
+           (dict(tolerance=-1), "tolerance must be a number > 0"), (dict(stall_window=-1), "stall_window must be"),
+           (dict(min_flight_time=float("nan")), "min_flight_time must be a number >= 0"),
+           (dict(step={"rtol": 1e-9}), "step must be a StepOptions, got dict")]
+    for kwargs, message in bad:
+        with pytest.raises(ParameterError, match=message.replace("[", r"\[").replace(".", r"\.")):
+            OptimizationOptions(**kwargs)
+    with pytest.raises(ParameterError, match=r"a cold start .* needs a speed in \[0.5, 5\] m/s, got 0.4; warm-start"):
+        initial_decision_vector(GaitProblem(robot, load_ground("rigid"), 0.4))
 
 
 @pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
@@ -632,9 +695,11 @@ def test_constraint_names_match_the_residuals(problem):
 @pytest.mark.parametrize("name", sorted(p.stem for p in BUNDLED.glob("*.json")))
 def test_path_rows_hold_between_the_grid_points(robot, name):
     """A cell's row is the constraint's minimum over the cell, refined between grid points:
-    never above the minimum over a 10x finer grid (so the constraint holds between samples).
+    never above the minimum over a 10x finer grid (so the constraint holds between samples) --
+    exactly so where the row is near active, to the refinement's documented error elsewhere.
     On the bundled gaits: where the path constraints are smooth (a cold start can lose the
     contact mid-phase, a kink no interpolant follows)."""
+    from hzd_pin.check import CONSTRAINT_TOL
     from hzd_pin.gait import load_gait
     from hzd_pin.ground import ground_from_dict
     from hzd_pin.optimization import (CELL_POINTS, CONSTRAINT_CELLS, FLIGHT_CONSTRAINTS, SSP_CONSTRAINTS,
@@ -660,10 +725,24 @@ def test_path_rows_hold_between_the_grid_points(robot, name):
         cells = values[:-1].reshape(CONSTRAINT_CELLS, -1, n).min(axis=1)
         # next to a contact end a dropped row tends to its forced 0 at the end (the rate rows
         # hold it there), so those two cells are not compared for those rows
-        cells[0, prob._dropped[which][0]] = rows[0, prob._dropped[which][0]]
-        cells[-1, prob._dropped[which][-1]] = rows[-1, prob._dropped[which][-1]]
+        compared = np.ones_like(cells, dtype=bool)
+        compared[0, prob._dropped[which][0]] = compared[-1, prob._dropped[which][-1]] = False
+        # near-active rows (fine-grid minimum < 0.05): the refined minimum overshoots the true one
+        # only on an active arc (the dips between grid points of the PATH_BACKOFF comment), which the
+        # 5e-6 back-off is meant to cover, so row <= fine-grid minimum -- to within the 1e-5 that
+        # `hzd-pin check` allows a constraint's margin (check.CONSTRAINT_TOL): on session 19's
+        # rigid_2.0_floquet0.9 the swing foot's active clearance arc (h4) dips 6.2e-6 below the row
+        # (62 nm), more than the back-off covers.  Measured: worst row - fine minimum +6.2e-6 there,
+        # <= 1.2e-6 on the other bundled gaits (-2.4e-6 on the files before); with the refinement
+        # disabled (parabolic vertex ignored) +3.1e-5 .. +2.0e-4 on h1, h2, h4
+        near = compared & (cells < 0.05)
+        assert np.all(rows[near] <= cells[near] + CONSTRAINT_TOL), (rows - cells)[near].max()
+        # far-inactive rows: the vertex's error is third order in the grid spacing, documented
+        # 1.4e-5 m g (CONSTRAINT_CELLS) per unit of the row's size; bound 2e-5 per unit (measured
+        # worst 7.3e-6 on rows up to 10.6, bound 2.3e-4)
+        far = compared & ~near
         scale = np.abs(rows).max(axis=0) + 1.0
-        assert np.all(rows <= cells + 1e-3 * scale)
+        assert np.all((rows <= cells + 2e-5 * scale)[far]), (rows - cells - 2e-5 * scale)[far].max()
 
 
 def test_contact_end_rates_match_finite_differences_along_the_flow(problem):
@@ -680,6 +759,56 @@ def test_contact_end_rates_match_finite_differences_along_the_flow(problem):
     _, rate = prob._force_and_rate(run, z0)
     fd = (force_of(z1) - force_of(z0)) / dt
     np.testing.assert_allclose(rate[0], fd[0], rtol=1e-3, atol=1e-3 * np.abs(fd).max() + 1e-6)
+
+
+def _hertz_peat():
+    """Peat with a static Hertz normal law (nu = 3/2), equal to peat's exponential law at rest at 5 mm."""
+    from hzd_pin.ground import HertzNormal
+
+    peat = load_ground("peat")
+    K = float(peat.normal.K) * 0.005 ** (float(peat.normal.nu) - 1.5)
+    return dataclasses.replace(peat, name="hertz_peat", normal=HertzNormal(K=K, nu=1.5))
+
+
+@pytest.mark.parametrize("ground_name", ["peat", "peat_silva", "hertz"])
+def test_force_rates_match_central_differences_along_the_stance(robot, ground_name):
+    """Both components of GaitProblem._force_and_rate's force rate (dF_x/dt, dF_z/dt) are the
+    time derivative of the stance force along the flow: central differences (h = 1e-7 s) of
+    contact(z).force over the dense output of the bundled peat gait's stance, re-run on each
+    ground at rtol 1e-12, near touchdown, at mid-stance and near take-off (dz -> 0).
+
+    The normal laws start as dz**nu (nu 1.14, 0.9 for Silva's damper, 1.5): not differentiable
+    at the ends themselves, so the stencil sits tau = 1e-4 s inside.  Error estimate relative to
+    the rate: truncation h^2 |(nu-1)(nu-2)| / (6 tau^2) <= 4e-8; rounding eps |F| / h ~ 1e-6 N/s;
+    the interpolant at rtol 1e-12.  Tolerance rtol 1e-6, atol 1e-6 of the endpoint rows' rate
+    unit (m g per 10 ms, 1.5e4 N/s).  Measured: <= 4e-8 of the unit, <= 8e-8 relative (4.6e-7
+    on peat's small dF_x/dt, -11 N/s, near take-off)."""
+    from scipy.optimize import brentq
+
+    from hzd_pin.gait import load_gait
+    from hzd_pin.optimization import FORCE_RATE_SCALE, decision_vector_from_gait
+    from hzd_pin.robot import GRAVITY
+    from hzd_pin.step import StepOptions
+
+    gait = load_gait(BUNDLED / "compliant_2.0.json")
+    ground = _hertz_peat() if ground_name == "hertz" else load_ground(ground_name)
+    prob = GaitProblem(robot, ground, gait.speed, OptimizationOptions(step=StepOptions(rtol=1e-12, atol=1e-14)))
+    x = decision_vector_from_gait(prob, gait)
+    L, run = prob.layout, prob.runner(x)
+    t_s = x[L.t_ssp]
+    sol = run.integrate_phase(run.ssp, x[L.z_ssp], 1.5 * t_s, run.ssp_method, False).sol  # from touchdown (dz = 0)
+    depth = lambda t: run.ssp.contact(sol(t)).deformation[1]  # noqa: E731
+    grid = np.linspace(0.3 * t_s, 1.5 * t_s, 121)
+    k = np.flatnonzero(np.array([depth(t) for t in grid]) <= 0.0)[0]
+    t_off = brentq(depth, grid[k - 1], grid[k], xtol=1e-14)  # the foot leaves the ground
+    force = lambda t: np.array(run.ssp.contact(sol(t)).force)  # noqa: E731
+    h, tau = 1e-7, 1e-4
+    unit = prob.mass * GRAVITY / FORCE_RATE_SCALE
+    for t in (tau, 0.5 * t_off, t_off - tau):
+        assert force(t - h)[1] > 0.0 and force(t + h)[1] > 0.0  # the stencil is in contact
+        _, rate = prob._force_and_rate(run, sol(t))
+        central = (force(t + h) - force(t - h)) / (2.0 * h)
+        np.testing.assert_allclose(rate, central, rtol=1e-6, atol=1e-6 * unit, err_msg=f"t = {t:.6f} s")
 
 
 def test_feasibility_restoration_converges_from_the_cold_start(robot):

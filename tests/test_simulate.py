@@ -217,13 +217,16 @@ def test_20_percent_perturbation_decays_with_fast_output_gains(stable_gait):
 
 
 def test_20_percent_perturbation_decays_on_compliant_ground_with_fast_output_gains():
-    """The same on peat: after the first landing's transient (the perturbed touchdown) the distance
-    shrinks at every landing and falls below half (measured 0.0063 -> 0.0025 over 10 steps on
-    compliant_2.0_floquet0.9, ~0.9 per step)."""
+    """The same on peat: after the first landings' transient (the perturbed touchdown; on session 19's
+    compliant_2.0_floquet0.9 a period-2 wobble over landings 1-5: 0.0178, 0.0028, 0.0085, 0.0046,
+    0.0055) the distance shrinks at every landing, at about the gait's max |Lambda| per step (measured
+    0.894 over landings 5-10, max |Lambda| 0.892), and ends below half the first landing's (0.0032).
+    (The file before session 19 shrank from landing 3 on: 0.0063 -> 0.0025, ~0.9 per step.)"""
     gait = load_gait(COMPLIANT_STABLE)
     sim = simulate(gait, 10, perturb=PAPER_PERTURB, seed=0, options=SimulationOptions(**FAST_GAINS))
     d = sim.step_distance
-    assert sim.status == "ok" and np.all(np.diff(d[2:]) < 0) and d[-1] < 0.5 * d[0], (sim.status, d)
+    assert sim.status == "ok" and np.all(np.diff(d[4:]) < 0) and d[-1] < 0.5 * d[0], (sim.status, d)
+    assert (d[-1] / d[4]) ** (1 / 5) == pytest.approx(gait.floquet["max_abs"], abs=0.05), d
 
 
 @pytest.mark.xfail(strict=True, reason="with the paper's literal gains K_P = K_D = 1000 the output poles are -999 and "

@@ -571,10 +571,16 @@ def test_stiffness_series_start_at_the_ground_as_given():
 
 
 @pytest.mark.parametrize("kwargs", [dict(speeds=(0.1,)), dict(max_floquet=(0.0,)), dict(stiffness=(-1.0,)),
-                                    dict(continuation="mass"), dict(chain_length=0), dict(method="nelder-mead")])
+                                    dict(continuation="mass"), dict(chain_length=0), dict(method="nelder-mead"),
+                                    dict(grounds="peat"), dict(speeds=2.0), dict(max_floquet=1.0), dict(speeds=("2.0",)),
+                                    dict(grounds=(1,))])
 def test_bad_parameters_are_one_line_errors(kwargs):
+    """Out-of-range values, and the API's type slips (a string for a tuple of grounds -- it would
+    iterate its letters --, a number for a tuple, strings for numbers), are one-line StudyErrors."""
     with pytest.raises(HzdPinError):
         StudyParameters(**kwargs)
+    with pytest.raises(StudyError, match="speeds must be a string like '1.8:3.3:0.1'"):
+        parse_speeds(2.0)
 
 
 def test_scale_stiffness_scales_K_and_B_only():
@@ -631,3 +637,17 @@ def test_stiffness_figure_from_records(tmp_path):
     paths, notes = study_figures(records, tmp_path, 15.04)
     assert [p.name for p in paths] == ["study_stiffness.png", "study_stiffness.pdf"]
     assert any("compliant8.0 failed" in n for n in notes)
+
+
+def test_a_script_without_the_main_guard_is_told_why_its_workers_die(tmp_path):
+    """The study's workers are spawned processes that import the calling script again: a script that
+    calls run_study at module level makes each worker start a study of its own, which fails while the
+    worker bootstraps (exit code 1).  The error says so instead of only "exited (exit code 1)"."""
+    script = tmp_path / "unguarded.py"
+    script.write_text("from hzd_pin.study import StudyParameters, run_study\n"
+                      f"run_study(StudyParameters(grounds=('rigid',), speeds=(2.1,)), {str(tmp_path / 'out')!r}, "
+                      "workers=1, progress=False)\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode != 0
+    assert "StudyError: a worker process exited (exit code 1) while computing rigid_L1_v2.100" in out.stderr
+    assert 'run_study must be called under if __name__ == "__main__":' in out.stderr
