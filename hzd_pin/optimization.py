@@ -1378,10 +1378,10 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
     success = viol <= opts.constraint_tolerance and problem.evaluate(x)["ok"]
     message = res.message  # (scipy's for a callback stop: "`callback` raised `StopIteration`.")
     if state.get("diverged"):
-        message = (f"stopped: the last {DIVERGED_WINDOW} iterates were beyond violation {DIVERGED_VIOLATION:g} "
-                   "(the divergence stop)")
+        message = (f"the divergence stop: the last {DIVERGED_WINDOW} iterates were beyond violation "
+                   f"{DIVERGED_VIOLATION:g}")
     elif state.get("stalled"):
-        message = "stopped: the CoT no longer improved (the stall rule, OptimizationOptions.stall_window / stall_rtol)"
+        message = "the stall rule: the CoT no longer improved (OptimizationOptions.stall_window / stall_rtol)"
     return OptimizationResult(success, message, x, problem.evaluate(x)["cot"], viol,
                               state["iteration"], problem.evaluations, time.perf_counter() - t0, worst,
                               DIVERGED_STATUS if state.get("diverged") else int(getattr(res, "status", 0)))
