@@ -46,7 +46,7 @@ import numpy as np
 
 from .atomic import atomic_open
 from .errors import GaitFormatError, GroundModelError
-from .ground import ground_from_dict
+from .ground import ground_from_dict, is_number
 
 __all__ = [
     "ControllerParameters",
@@ -110,12 +110,8 @@ JSON_INDENT = "  "  # two spaces per nesting level in the written file
 # ----------------------------------------------------------------------------------------
 # Validation helpers (messages name the key path; callers add the file name)
 # ----------------------------------------------------------------------------------------
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
 def _finite_float(value, key: str) -> float:
-    if not _is_number(value) or not math.isfinite(float(value)):
+    if not is_number(value) or not math.isfinite(float(value)):
         raise GaitFormatError(f"'{key}' must be a finite number, got {value!r}")
     return float(value)
 
@@ -445,7 +441,7 @@ def _check_floquet(floquet: dict) -> None:
         raise GaitFormatError(_missing_message(missing))
     mult = floquet["multipliers"]
     if not isinstance(mult, (list, tuple)) or not all(
-        isinstance(m, (list, tuple)) and len(m) == 2 and all(_is_number(x) for x in m) for m in mult
+        isinstance(m, (list, tuple)) and len(m) == 2 and all(is_number(x) for x in m) for m in mult
     ):
         raise GaitFormatError(f"'floquet.multipliers' must be a list of [re, im] pairs, got {mult!r}")
     _finite_float(floquet["max_abs"], "floquet.max_abs")
@@ -612,7 +608,7 @@ def _json_type(value) -> str:
     for cls, name in names.items():
         if isinstance(value, cls):
             return name
-    return "number" if _is_number(value) else type(value).__name__
+    return "number" if is_number(value) else type(value).__name__
 
 
 # ----------------------------------------------------------------------------------------

@@ -167,7 +167,7 @@ def nominal_delta_max(mass, K_z, peak_force_bw=PEAK_FORCE_BW, g=GRAVITY):
         ``delta_z,max`` in m (``7.79e-3`` for the 15.04 kg robot on peat).
     """
     for key, value in (("mass", mass), ("K_z", K_z), ("peak_force_bw", peak_force_bw), ("g", g)):
-        if not _is_number(value) or not value > 0:
+        if not is_number(value) or not value > 0:
             raise GroundModelError(f"nominal_delta_max: {key} must be > 0, got {value!r}")
     return float(peak_force_bw) * float(mass) * float(g) / float(K_z)
 
@@ -175,12 +175,13 @@ def nominal_delta_max(mass, K_z, peak_force_bw=PEAK_FORCE_BW, g=GRAVITY):
 # ----------------------------------------------------------------------------------------
 # Validation helpers
 # ----------------------------------------------------------------------------------------
-def _is_number(value) -> bool:
+def is_number(value) -> bool:
+    """A real number: int, float or their NumPy kinds, not a bool (nor a string)."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 def _fmt(value) -> str:
-    return repr(float(value)) if _is_number(value) else repr(value)
+    return repr(float(value)) if is_number(value) else repr(value)
 
 
 def _check_param(role, key: str, value, lower: float, inclusive: bool, reason: str = "") -> float:
@@ -191,7 +192,7 @@ def _check_param(role, key: str, value, lower: float, inclusive: bool, reason: s
     op = ">=" if inclusive else ">"
     label = key if role is None else f"{role}.{key}"
     why = f" ({reason})" if reason else ""
-    if not _is_number(value):
+    if not is_number(value):
         raise GroundModelError(f"{label} must be a number {op} {lower:g}{why}, got {value!r}")
     value = float(value)
     if not math.isfinite(value):
@@ -775,7 +776,7 @@ def _law_from_mapping(data, registry: Mapping[str, type], role: str, where: str)
     for f in params:
         if f.name in data:
             value = data[f.name]
-            if not _is_number(value):
+            if not is_number(value):
                 raise GroundModelError(f"{where}: {role}.{f.name} must be a number, got {value!r}")
             kwargs[f.name] = value
         elif f.default is MISSING:

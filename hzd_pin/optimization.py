@@ -57,6 +57,7 @@ from threadpoolctl import threadpool_limits
 from .errors import ParameterError
 from .floquet import STABILITY_ROW_NAMES, STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
 from .gait_builder import phase_work
+from .ground import GROUND_KINDS, is_number
 from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
 from .shooting import N_ALPHA, ShootingLayout
@@ -237,31 +238,24 @@ class OptimizationOptions:
         type (before any computation: a misspelt method used to fail after the warm start's restoration)."""
         if self.method not in METHODS:
             raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
-        if self.max_floquet is not None and not (_is_real(self.max_floquet) and 0.0 < self.max_floquet < np.inf):
+        if self.max_floquet is not None and not (is_number(self.max_floquet) and 0.0 < self.max_floquet < np.inf):
             raise ParameterError(f"max_floquet must be a number > 0 (None: no stability constraint), got "
                                  f"{self.max_floquet!r}")
-        for name in ("max_iterations", "jacobian_workers", "floquet_row_refresh"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1):
-                raise ParameterError(f"{name} must be an integer >= 1, got {value!r}")
-        if not (isinstance(self.stall_window, (int, np.integer)) and not isinstance(self.stall_window, bool)
-                and self.stall_window >= 0):
-            raise ParameterError(f"stall_window must be an integer >= 0, got {self.stall_window!r}")
+        for names, least in ((("max_iterations", "jacobian_workers", "floquet_row_refresh"), 1), (("stall_window",), 0)):
+            for name in names:
+                value = getattr(self, name)
+                if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= least):
+                    raise ParameterError(f"{name} must be an integer >= {least}, got {value!r}")
         for name in ("tolerance", "objective_scale", "constraint_tolerance"):
             value = getattr(self, name)
-            if not (_is_real(value) and 0.0 < value < np.inf):
+            if not (is_number(value) and 0.0 < value < np.inf):
                 raise ParameterError(f"{name} must be a number > 0, got {value!r}")
         for name in ("swing_clearance", "floquet_backoff", "stall_rtol", "min_flight_time"):
             value = getattr(self, name)
-            if not (_is_real(value) and 0.0 <= value < np.inf):
+            if not (is_number(value) and 0.0 <= value < np.inf):
                 raise ParameterError(f"{name} must be a number >= 0, got {value!r}")
         if not isinstance(self.step, StepOptions):
             raise ParameterError(f"step must be a StepOptions, got {type(self.step).__name__}")
-
-
-def _is_real(value) -> bool:
-    """A real number (not a bool, not a string)."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -291,11 +285,11 @@ class GaitProblem:
     """
 
     def __init__(self, robot, ground, speed: float, options: OptimizationOptions = OptimizationOptions()):
-        if not (_is_real(speed) and 0.3 <= speed <= 6.0):
+        if not (is_number(speed) and 0.3 <= speed <= 6.0):
             raise ParameterError(f"speed must be in [0.3, 6] m/s, got {speed!r}")
         if not isinstance(options, OptimizationOptions):
             raise ParameterError(f"options must be an OptimizationOptions, got {type(options).__name__}")
-        if getattr(ground, "kind", None) not in ("rigid", "compliant"):
+        if getattr(ground, "kind", None) not in GROUND_KINDS:
             raise ParameterError(f"ground must be a ground model (hzd_pin.ground.load_ground(...)), got {ground!r}")
         self.robot, self.ground, self.speed, self.options = robot, ground, float(speed), options
         self.kind = ground.kind

@@ -130,19 +130,20 @@ class StudyParameters:
     min_flight_time: float = 0.0
 
     def __post_init__(self):
+        from .ground import is_number
         from .optimization import METHODS
 
         for name in ("grounds", "speeds", "max_floquet", "stiffness"):
             value = getattr(self, name)
             if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                one = not hasattr(value, "__iter__") or name == "grounds"  # a value that could be the only one
                 raise StudyError(f"{name} must be a sequence (e.g. a tuple), got {value!r}"
-                                 + (f"; one: ({value!r},)" if not hasattr(value, "__iter__") or name == "grounds" else ""))
+                                 + (f"; one: ({value!r},)" if one else ""))
             object.__setattr__(self, name, tuple(value))
         if not all(isinstance(g, str) for g in self.grounds):
             raise StudyError(f"grounds must be names or TOML paths (strings), got {list(self.grounds)}")
         for name in ("speeds", "max_floquet", "stiffness"):
-            if not all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-                       for v in getattr(self, name)):
+            if not all(is_number(v) for v in getattr(self, name)):
                 raise StudyError(f"{name} must be numbers, got {list(getattr(self, name))}")
         object.__setattr__(self, "max_floquet", tuple(float(b) for b in self.max_floquet))
         if not self.grounds:
