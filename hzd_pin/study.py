@@ -66,6 +66,8 @@ TABLE_COLUMNS = (
 )
 CONTINUATION = ("speed", "stiffness")
 DOMINANCE_RTOL = 1e-3  # a donor must beat a point's CoT by this fraction to trigger the dominance pass
+# a failed warm start from a chain neighbour is retried once via the point halfway to it (solve_point)
+CONTINUATION_HALVING = True
 MAX_POINTS = 2000  # a study larger than this is a typo in --speeds
 THREAD_LIMITS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # one core per worker process
 
@@ -217,6 +219,7 @@ class Chain:
     order: tuple
     # for each position in order, the position in order of its warm-start neighbour (-1: the seed)
     parent: tuple
+    variable: str = "speed"  # the continuation variable the chain walks along (Point.value)
 
 
 def _ground_of(spec: str, stiffness: float = 1.0):
@@ -246,12 +249,15 @@ def study_points(params: StudyParameters) -> list[Point]:
     return points
 
 
-def _seed_value(params: StudyParameters, seeds: list, point: Point) -> float:
-    """Where along the continuation variable the chains of ``point``'s series start."""
+def _seed_value(params: StudyParameters, seeds: list, block) -> float:
+    """Where along the continuation variable a chain of the points ``block`` starts: at the
+    speed of the seed nearest to the block (of its ground kind and bound, :func:`_nearest_seed`),
+    so that a chain inside a range of seeds starts from the one it covers."""
     if params.continuation == "stiffness":
         return 1.0  # the seeds are gaits on the ground as given
-    best = _nearest_seed(seeds, point)
-    return best[1]["speed"] if best else point.speed
+    nearest = [(_nearest_seed(seeds, p), p) for p in block]
+    nearest = [(_seed_distance(seed, p), seed[1]["speed"]) for seed, p in nearest if seed is not None]
+    return min(nearest)[1] if nearest else block[0].speed
 
 
 def study_chains(params: StudyParameters, seeds: list | None = None) -> list[Chain]:
@@ -267,15 +273,15 @@ def study_chains(params: StudyParameters, seeds: list | None = None) -> list[Cha
     chains = []
     for members in series.values():
         members.sort(key=lambda p: p.value(var))
-        target = _seed_value(params, seeds, members[0])
         scale = math.log if var == "stiffness" else (lambda v: v)
         for start in range(0, len(members), params.chain_length):
             block = tuple(members[start:start + params.chain_length])
+            target = _seed_value(params, seeds, block)
             first = min(range(len(block)), key=lambda i: abs(scale(block[i].value(var)) - scale(target)))
             order = [first, *range(first + 1, len(block)), *range(first - 1, -1, -1)]
             parent = [-1] + [k - 1 for k in range(1, len(block) - first)] + \
                      [0 if j == 0 else len(block) - first + j - 1 for j in range(first)]
-            chains.append(Chain(block, tuple(order), tuple(parent)))
+            chains.append(Chain(block, tuple(order), tuple(parent), var))
     return chains
 
 
@@ -303,19 +309,18 @@ def _read_seeds(params: StudyParameters) -> list:
     return out
 
 
+def _seed_distance(seed, point: Point) -> tuple:
+    """``(bound gap, speed gap)`` of a seed from a point, compared in that order."""
+    b = seed[1]["max_floquet"]
+    gap = 0.0 if b == point.max_floquet else (1.0 if math.isinf(b) or math.isinf(point.max_floquet)
+                                              else abs(b - point.max_floquet))
+    return (gap, abs(seed[1]["speed"] - point.speed))
+
+
 def _nearest_seed(seeds: list, point: Point):
     """The seed of the same ground kind closest in (bound, speed), or None."""
     same = [s for s in seeds if s[1]["kind"] == point.kind]
-    if not same:
-        return None
-
-    def distance(seed):
-        b = seed[1]["max_floquet"]
-        gap = 0.0 if b == point.max_floquet else (1.0 if math.isinf(b) or math.isinf(point.max_floquet)
-                                                  else abs(b - point.max_floquet))
-        return (gap, abs(seed[1]["speed"] - point.speed))
-
-    return min(same, key=distance)
+    return min(same, key=lambda seed: _seed_distance(seed, point)) if same else None
 
 
 # ------------------------------------------------------------------- one point
@@ -348,17 +353,27 @@ def _summary(gait, mass: float) -> dict:
     }
 
 
+def _halfway(params: StudyParameters, point: Point, neighbour_value: float) -> Point:
+    """The point halfway along the continuation variable from a neighbour's value to ``point``'s
+    (the geometric mean for stiffness factors, which chains space on a log scale)."""
+    var, value = params.continuation, point.value(params.continuation)
+    middle = math.sqrt(neighbour_value * value) if var == "stiffness" else 0.5 * (neighbour_value + value)
+    return replace(point, **{var: float(middle)})
+
+
 def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_workers: int = 1) -> dict:
     """Optimize one point; the worker's task (plain dicts in and out, so any executor ships it).
 
-    ``starts`` are the warm starts to try in order, each ``(label, gait dict)``; then, with
-    ``cold_fallback``, a cold start.  ``jacobian_workers``: processes sharing each Jacobian
-    (OptimizationOptions; the result does not depend on it).  Returns the point record with the
-    gait (as a dict) under ``"gait"`` when converged; a failure is a record with its reason,
-    never an exception.
+    ``starts`` are the warm starts to try in order, each ``(label, gait dict)`` or, for a
+    neighbour along the continuation, ``(label, gait dict, its value of the continuation
+    variable)``: when that one fails, the continuation step is halved once -- the point halfway
+    from the neighbour is optimized from it, and the point from that gait -- before the next
+    start (measured: see CONTINUATION_HALVING); then, with ``cold_fallback``, a cold start.
+    ``jacobian_workers``: processes sharing each Jacobian (OptimizationOptions; the result does
+    not depend on it).  Returns the point record with the gait (as a dict) under ``"gait"`` when
+    converged; a failure is a record with its reason, never an exception.
     """
     from .gait import gait_from_dict, gait_to_dict
-    from .optimization import gait_from_solution, solve
     from .robot import FiveLinkRobot
 
     for name in THREAD_LIMITS:
@@ -369,22 +384,18 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
     reasons = []
     try:
         robot = FiveLinkRobot(params.urdf or None)
-        ground = _ground_of(point.ground, point.stiffness)
-        options = replace(_options(params, point), jacobian_workers=max(1, int(jacobian_workers)))
         attempts = list(starts) + ([("cold", None)] if params.cold_fallback else [])
-        for label, init in attempts:
-            try:
-                problem, result = solve(robot, ground, point.speed, options,
-                                        init=None if init is None else gait_from_dict(init, source=label))
-                if not result.success:
-                    worst = ", ".join(f"{n} ({v:.1e})" for n, v in result.worst_constraints[:2])
-                    reasons.append(f"{label}: infeasible (max violation {result.max_violation:.1e}: {worst})")
-                    continue
-                # the event-located step of the gait file can fail where the fixed-duration shooting
-                # segments did not (measured: the phase variable leaving its range): this start failed
-                gait = gait_from_solution(problem, result.x, result)[0]
-            except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
-                reasons.append(f"{label}: {exc}")
+        for label, init, *neighbour in attempts:
+            init = None if init is None else gait_from_dict(init, source=label)
+            gait = _optimized(robot, params, point, jacobian_workers, label, init, reasons)
+            if gait is None and neighbour and CONTINUATION_HALVING:
+                middle = _halfway(params, point, float(neighbour[0]))
+                halfway = _optimized(robot, params, middle, jacobian_workers, f"{label} to halfway {middle.key}",
+                                     init, reasons)
+                label = f"{label} via {middle.key}"
+                if halfway is not None:
+                    gait = _optimized(robot, params, point, jacobian_workers, label, halfway, reasons)
+            if gait is None:
                 continue
             # checked, and polished once more where the file fails check (as hzd-pin optimize does)
             gait, check = _checked(replace(gait, solver={**gait.solver, "study_start": label}), polish=True)
@@ -397,6 +408,26 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
     record["point_wall_time_s"] = time.perf_counter() - t0
     record["jacobian_workers"] = int(jacobian_workers)
     return record
+
+
+def _optimized(robot, params: StudyParameters, point: Point, jacobian_workers: int, label: str, init, reasons: list):
+    """The converged gait of ``point`` from the warm start ``init`` (a Gait; None: cold), or None
+    with the reason appended to ``reasons``."""
+    from .optimization import gait_from_solution, solve
+
+    try:
+        options = replace(_options(params, point), jacobian_workers=max(1, int(jacobian_workers)))
+        problem, result = solve(robot, _ground_of(point.ground, point.stiffness), point.speed, options, init=init)
+        if not result.success:
+            worst = ", ".join(f"{n} ({v:.1e})" for n, v in result.worst_constraints[:2])
+            reasons.append(f"{label}: infeasible (max violation {result.max_violation:.1e}: {worst})")
+            return None
+        # the event-located step of the gait file can fail where the fixed-duration shooting
+        # segments did not (measured: the phase variable leaving its range): this start failed
+        return gait_from_solution(problem, result.x, result)[0]
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError, HzdPinError) as exc:
+        reasons.append(f"{label}: {exc}")
+        return None
 
 
 def _checked(gait, polish: bool) -> tuple:
@@ -631,7 +662,7 @@ class _ChainWalk:
             neighbour = self._point(parent)
             gait = self._gait_of(neighbour)
             if gait is not None:
-                starts.append((f"warm from {neighbour.key}", gait))
+                starts.append((f"warm from {neighbour.key}", gait, neighbour.value(self.chain.variable)))
                 break
             parent = self.chain.parent[parent]
         if self.seed is not None:

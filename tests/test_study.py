@@ -651,3 +651,78 @@ def test_a_script_without_the_main_guard_is_told_why_its_workers_die(tmp_path):
     assert out.returncode != 0
     assert "StudyError: a worker process exited (exit code 1) while computing rigid_L1_v2.100" in out.stderr
     assert 'run_study must be called under if __name__ == "__main__":' in out.stderr
+
+
+def test_a_failed_warm_start_is_retried_via_the_halfway_point(monkeypatch):
+    """solve_point: a warm start from a chain neighbour (a start with the neighbour's value of the
+    continuation variable) that fails is followed by the point halfway to the neighbour from the
+    same gait and then the point itself from the halfway gait, before the next start; a start
+    without a neighbour value (the seed) is not halved.  _optimized stands in for the optimizer."""
+    from dataclasses import asdict, replace
+
+    from hzd_pin import study
+    from hzd_pin.gait import load_gait
+
+    gait = load_gait(Path(study.bundled_seeds()) / "rigid_2.0.json")
+    (point,) = [p for p in study_points(PARAMS) if p.speed == 2.04]
+    calls = []
+
+    def optimized(robot, params, pt, jobs, label, init, reasons):
+        calls.append((pt.speed, label))
+        if label.endswith("via rigid_L0.9_v2.030") or "to halfway" in label:
+            return gait
+        reasons.append(f"{label}: infeasible (stand-in)")
+        return None
+
+    monkeypatch.setattr(study, "_optimized", optimized)
+    monkeypatch.setattr(study, "_checked", lambda g, polish: (g, {"check_passed": True, "check_failures": ""}))
+    from hzd_pin.gait import gait_to_dict
+
+    seed = ("seed rigid_2.0.json", gait_to_dict(gait))
+    warm = ("warm from rigid_L0.9_v2.020", gait_to_dict(gait), 2.02)
+    record = study.solve_point(asdict(PARAMS), asdict(point), [warm, seed])
+    assert [(round(v, 6), label) for v, label in calls] == [
+        (2.04, "warm from rigid_L0.9_v2.020"),
+        (2.03, "warm from rigid_L0.9_v2.020 to halfway rigid_L0.9_v2.030"),
+        (2.04, "warm from rigid_L0.9_v2.020 via rigid_L0.9_v2.030")]
+    assert record["status"] == "converged" and record["start"] == "warm from rigid_L0.9_v2.020 via rigid_L0.9_v2.030"
+    assert "warm from rigid_L0.9_v2.020: infeasible" in record["reason"]
+    # the seed (no neighbour value) is not halved; a failed halfway point goes on to the next start
+    calls.clear()
+    monkeypatch.setattr(study, "_optimized", lambda *a: calls.append((a[2].speed, a[4])) or a[6].append("x") or None)
+    record = study.solve_point(asdict(PARAMS), asdict(point), [warm, seed])
+    assert [label for _, label in calls] == ["warm from rigid_L0.9_v2.020",
+                                             "warm from rigid_L0.9_v2.020 to halfway rigid_L0.9_v2.030",
+                                             "seed rigid_2.0.json"]
+    assert record["status"] == "failed"
+    # stiffness chains halve on a log scale
+    stiff = replace(point, kind="compliant", stiffness=4.0)
+    assert study._halfway(replace(PARAMS, continuation="stiffness"), stiff, 1.0).stiffness == pytest.approx(2.0)
+
+
+def test_warm_starts_from_a_neighbour_carry_its_continuation_value(tmp_path):
+    """_ChainWalk._starts: the neighbour's start has its speed (solve_point halves the step from it)."""
+    from hzd_pin.study import _ChainWalk
+
+    (chain,) = study_chains(StudyParameters(grounds=("rigid",), speeds=parse_speeds("2.0:2.1:0.1")))
+    (tmp_path / "gaits").mkdir()
+    key = chain.points[chain.order[0]].key
+    (tmp_path / "gaits" / f"{key}.json").write_text("{}")
+    walk = _ChainWalk(chain, None, {key: {"key": key, "status": "converged", "gait_file": f"gaits/{key}.json"}},
+                      tmp_path)
+    (_, position), = walk.ready()
+    _, starts = walk.take(position)
+    assert [(s[0], s[2]) for s in starts] == [(f"warm from {key}", 2.0)]
+
+
+def test_each_chain_starts_at_the_seed_nearest_to_it():
+    """With seeds at 2.0 and 2.8 m/s and chains of 8, the fast chain starts at 2.8 (its own seed),
+    the slow one at 2.0; a seed of another bound counts only after those of the point's bound."""
+    params = StudyParameters(grounds=("rigid",), speeds=parse_speeds("1.8:3.3:0.1"), chain_length=8)
+    seeds = [("a.json", {"kind": "rigid", "speed": 2.0, "max_floquet": 1.0}),
+             ("b.json", {"kind": "rigid", "speed": 2.8, "max_floquet": 1.0}),
+             ("c.json", {"kind": "rigid", "speed": 3.3, "max_floquet": 0.9}),
+             ("d.json", {"kind": "compliant", "speed": 3.3, "max_floquet": 1.0})]
+    slow, fast = study_chains(params, seeds)
+    assert [slow.points[i].speed for i in slow.order] == [2.0, 2.1, 2.2, 2.3, 2.4, 2.5, 1.9, 1.8]
+    assert [fast.points[i].speed for i in fast.order] == [2.8, 2.9, 3.0, 3.1, 3.2, 3.3, 2.7, 2.6]
