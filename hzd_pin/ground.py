@@ -356,7 +356,8 @@ class ExponentialNormal(_Law):
     def __call__(self, dz, dz_dot=0.0):
         """Normal force ``Fz`` (N) at penetration ``dz`` (m) and rate ``dz_dot`` (m/s)."""
         contact, d = _in_contact(dz)
-        f = self._gain(contact, dz_dot) * d**self.nu
+        with np.errstate(over="ignore", invalid="ignore"):  # (blown-up trial states: inf / nan, the caller's failure)
+            f = self._gain(contact, dz_dot) * d**self.nu
         return _result(np.where(contact, f, 0.0))
 
     def partials(self, dz, dz_dot=0.0):
@@ -367,8 +368,9 @@ class ExponentialNormal(_Law):
         """
         contact, d = _in_contact(dz)
         gain = self._gain(contact, dz_dot)
-        d_dz = self.nu * gain * d ** (self.nu - 1.0)
-        d_dv = self.eta * gain * d**self.nu
+        with np.errstate(over="ignore", invalid="ignore"):
+            d_dz = self.nu * gain * d ** (self.nu - 1.0)
+            d_dv = self.eta * gain * d**self.nu
         return _result(np.where(contact, d_dz, 0.0)), _result(np.where(contact, d_dv, 0.0))
 
     def scalar(self, dz: float, dz_dot: float):

@@ -80,7 +80,11 @@ def floquet_finite_difference(runner: HybridRunner, z_flight_minus, step: float 
     """
     if step is None:
         step = FD_STEP_FACTOR * runner.options.rtol ** (1.0 / 3.0)
-    y = np.asarray(z_flight_minus, dtype=float)[[0, 2, 3, 4, 5]]
+    z = np.asarray(z_flight_minus, dtype=float)
+    if z.shape != (6,):
+        raise ValueError(f"z_flight_minus must be the flight state at landing, 6 values "
+                         f"[x, z, theta, xdot, zdot, sigma] (hzd_pin.zero_dynamics.Flight), got shape {z.shape}")
+    y = z[[0, 2, 3, 4, 5]]
     J = finite_difference_jacobian(lambda yy: poincare_map(runner, yy), y, step=step)
     lam = np.linalg.eigvals(J)
     lam = lam[np.argsort(-np.abs(lam), kind="stable")]

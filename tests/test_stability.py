@@ -104,3 +104,10 @@ def test_periodic_orbit_finds_the_fixture_again(orbit):
     z_star, step, residual = periodic_orbit(run, z * (1 + 1e-4))
     assert residual < 1e-10
     np.testing.assert_allclose(z_star, z, atol=1e-8 * max(1.0, np.abs(z).max()))
+
+
+def test_finite_difference_multipliers_refuse_a_state_of_the_wrong_size(orbit):
+    """A stance state (or any state but the 6-D flight state) is a one-line ValueError, not an IndexError."""
+    run, z, _, _ = orbit
+    with pytest.raises(ValueError, match="6 values"):
+        floquet_finite_difference(run, z[:2])
