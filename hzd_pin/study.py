@@ -66,7 +66,10 @@ TABLE_COLUMNS = (
 )
 CONTINUATION = ("speed", "stiffness")
 DOMINANCE_RTOL = 1e-3  # a donor must beat a point's CoT by this fraction to trigger the dominance pass
-# a failed warm start from a chain neighbour is retried once via the point halfway to it (solve_point)
+# a failed warm start from a chain neighbour is retried once via the point halfway to it (solve_point):
+# the usual step-size control of a continuation, cheaper than the fallbacks after it (session 19's
+# sweep: peat 3.0 m/s warm from 2.9 infeasible, then the 2.0 m/s seed took 588 s to a CoT 36 % above
+# the chain's).  Not yet seen to rescue a point (session 20's studies never needed it)
 CONTINUATION_HALVING = True
 MAX_POINTS = 2000  # a study larger than this is a typo in --speeds
 THREAD_LIMITS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # one core per worker process
@@ -368,7 +371,7 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
     neighbour along the continuation, ``(label, gait dict, its value of the continuation
     variable)``: when that one fails, the continuation step is halved once -- the point halfway
     from the neighbour is optimized from it, and the point from that gait -- before the next
-    start (measured: see CONTINUATION_HALVING); then, with ``cold_fallback``, a cold start.
+    start (CONTINUATION_HALVING); then, with ``cold_fallback``, a cold start.
     ``jacobian_workers``: processes sharing each Jacobian (OptimizationOptions; the result does
     not depend on it).  Returns the point record with the gait (as a dict) under ``"gait"`` when
     converged; a failure is a record with its reason, never an exception.
