@@ -69,7 +69,9 @@ DOMINANCE_RTOL = 1e-3  # a donor must beat a point's CoT by this fraction to tri
 # a failed warm start from a chain neighbour is retried once via the point halfway to it (solve_point):
 # the usual step-size control of a continuation, cheaper than the fallbacks after it (session 19's
 # sweep: peat 3.0 m/s warm from 2.9 infeasible, then the 2.0 m/s seed took 588 s to a CoT 36 % above
-# the chain's).  Not yet seen to rescue a point (session 20's studies never needed it)
+# the chain's).  Measured, session 20's stiffness continuation at 2 m/s: factor 4 warm from factor 2
+# ended infeasible (4.6e-3, take-off invariance and h_Lambda), via factor 2.83 it converged (CoT
+# 0.2016, passes check)
 CONTINUATION_HALVING = True
 MAX_POINTS = 2000  # a study larger than this is a typo in --speeds
 THREAD_LIMITS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # one core per worker process
