@@ -391,7 +391,11 @@ def solve_point(params_dict: dict, point_dict: dict, starts: list, jacobian_work
         robot = FiveLinkRobot(params.urdf or None)
         attempts = list(starts) + ([("cold", None)] if params.cold_fallback else [])
         for label, init, *neighbour in attempts:
-            init = None if init is None else gait_from_dict(init, source=label)
+            try:
+                init = None if init is None else gait_from_dict(init, source=label)
+            except (ValueError, HzdPinError) as exc:  # a start that is no gait: the next one
+                reasons.append(f"{label}: {exc}")
+                continue
             gait = _optimized(robot, params, point, jacobian_workers, label, init, reasons)
             if gait is None and neighbour and CONTINUATION_HALVING:
                 middle = _halfway(params, point, float(neighbour[0]))

@@ -726,3 +726,23 @@ def test_each_chain_starts_at_the_seed_nearest_to_it():
     slow, fast = study_chains(params, seeds)
     assert [slow.points[i].speed for i in slow.order] == [2.0, 2.1, 2.2, 2.3, 2.4, 2.5, 1.9, 1.8]
     assert [fast.points[i].speed for i in fast.order] == [2.8, 2.9, 3.0, 3.1, 3.2, 3.3, 2.7, 2.6]
+
+
+def test_a_start_that_is_no_gait_file_is_skipped_with_its_reason(monkeypatch):
+    """solve_point: a warm start whose dict is not a gait file is a failed start, and the next one runs."""
+    from dataclasses import asdict
+
+    from hzd_pin import study
+    from hzd_pin.gait import gait_to_dict, load_gait
+
+    gait = load_gait(Path(study.bundled_seeds()) / "rigid_2.0.json")
+    calls = []
+    monkeypatch.setattr(study, "_optimized", lambda robot, params, pt, jobs, label, init, reasons:
+                        calls.append(label) or gait)
+    monkeypatch.setattr(study, "_checked", lambda g, polish: (g, {"check_passed": True, "check_failures": ""}))
+    (point,) = [p for p in study_points(PARAMS) if p.speed == 2.04]
+    record = study.solve_point(asdict(PARAMS), asdict(point),
+                               [("warm from broken", {"format": "something else"}, 2.02),
+                                ("seed rigid_2.0.json", gait_to_dict(gait))])
+    assert calls == ["seed rigid_2.0.json"]
+    assert record["status"] == "converged" and record["reason"].startswith("warm from broken: ")
