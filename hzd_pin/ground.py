@@ -349,14 +349,15 @@ class ExponentialNormal(_Law):
         )
 
     def _gain(self, contact, dz_dot):
+        """``K e^(eta dz_dot)`` in contact, ``K`` elsewhere (callers silence overflow: a blown-up
+        trial state gives inf / nan, the caller's failure)."""
         v = np.where(contact, np.asarray(dz_dot, dtype=float), 0.0)
-        with np.errstate(over="ignore"):
-            return self.K * np.exp(self.eta * v)
+        return self.K * np.exp(self.eta * v)
 
     def __call__(self, dz, dz_dot=0.0):
         """Normal force ``Fz`` (N) at penetration ``dz`` (m) and rate ``dz_dot`` (m/s)."""
         contact, d = _in_contact(dz)
-        with np.errstate(over="ignore", invalid="ignore"):  # (blown-up trial states: inf / nan, the caller's failure)
+        with np.errstate(over="ignore", invalid="ignore"):  # (see _gain)
             f = self._gain(contact, dz_dot) * d**self.nu
         return _result(np.where(contact, f, 0.0))
 
@@ -367,8 +368,8 @@ class ExponentialNormal(_Law):
         finite as ``dz -> 0+`` because ``nu >= 1``.  For ``dz <= 0`` both are 0.
         """
         contact, d = _in_contact(dz)
-        gain = self._gain(contact, dz_dot)
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):  # (see _gain)
+            gain = self._gain(contact, dz_dot)
             d_dz = self.nu * gain * d ** (self.nu - 1.0)
             d_dv = self.eta * gain * d**self.nu
         return _result(np.where(contact, d_dz, 0.0)), _result(np.where(contact, d_dv, 0.0))

@@ -224,7 +224,7 @@ class Chain:
     order: tuple
     # for each position in order, the position in order of its warm-start neighbour (-1: the seed)
     parent: tuple
-    variable: str = "speed"  # the continuation variable the chain walks along (Point.value)
+    variable: str  # the continuation variable the chain walks along (Point.value)
 
 
 def _ground_of(spec: str, stiffness: float = 1.0):
@@ -260,8 +260,8 @@ def _seed_value(params: StudyParameters, seeds: list, block) -> float:
     so that a chain inside a range of seeds starts from the one it covers."""
     if params.continuation == "stiffness":
         return 1.0  # the seeds are gaits on the ground as given
-    nearest = [(_nearest_seed(seeds, p), p) for p in block]
-    nearest = [(_seed_distance(seed, p), seed[1]["speed"]) for seed, p in nearest if seed is not None]
+    nearest = [(_seed_distance(seed, p), seed[1]["speed"])
+               for p in block for seed in seeds if seed[1]["kind"] == p.kind]
     return min(nearest)[1] if nearest else block[0].speed
 
 

@@ -661,7 +661,7 @@ def test_a_failed_warm_start_is_retried_via_the_halfway_point(monkeypatch):
     from dataclasses import asdict, replace
 
     from hzd_pin import study
-    from hzd_pin.gait import load_gait
+    from hzd_pin.gait import gait_to_dict, load_gait
 
     gait = load_gait(Path(study.bundled_seeds()) / "rigid_2.0.json")
     (point,) = [p for p in study_points(PARAMS) if p.speed == 2.04]
@@ -676,8 +676,6 @@ def test_a_failed_warm_start_is_retried_via_the_halfway_point(monkeypatch):
 
     monkeypatch.setattr(study, "_optimized", optimized)
     monkeypatch.setattr(study, "_checked", lambda g, polish: (g, {"check_passed": True, "check_failures": ""}))
-    from hzd_pin.gait import gait_to_dict
-
     seed = ("seed rigid_2.0.json", gait_to_dict(gait))
     warm = ("warm from rigid_L0.9_v2.020", gait_to_dict(gait), 2.02)
     record = study.solve_point(asdict(PARAMS), asdict(point), [warm, seed])
