@@ -1501,9 +1501,15 @@ def solve(robot, ground, speed: float, options: OptimizationOptions = Optimizati
     :func:`restore_feasibility` -- on compliant ground the rigid-ground homotopy
     :func:`_from_rigid` --, then, when a stability bound is set, first the most efficient gait
     without it and then the bound from there (the bound alone from a cold start stalls).  Warm
-    start: the gait file ``init`` (any speed, either ground) through
-    :func:`decision_vector_from_gait`.
+    start: the gait ``init`` (a :class:`~hzd_pin.gait.Gait` or a gait file's path; any speed,
+    either ground) through :func:`decision_vector_from_gait`.
     """
+    from .gait import Gait, load_gait
+
+    if isinstance(init, (str, os.PathLike)):
+        init = load_gait(init)
+    elif not (init is None or isinstance(init, Gait)):
+        raise ParameterError(f"init must be a Gait, a gait file's path or None (cold start), got {type(init).__name__}")
     started = time.perf_counter()
     problem, result = _solve(robot, ground, speed, options, init, progress)
     return problem, dataclasses.replace(result, total_wall_time=time.perf_counter() - started)

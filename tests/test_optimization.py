@@ -634,6 +634,31 @@ def test_bad_speed_options_and_ground_are_one_line_errors(robot):
         initial_decision_vector(GaitProblem(robot, load_ground("rigid"), 0.4))
 
 
+def test_solve_takes_a_gait_file_path_as_its_warm_start(robot, monkeypatch):
+    """``solve(init=...)``: a path (str or Path) is read as a gait file, a Gait passes through, anything
+    else is a one-line ParameterError before any computation (it was a TypeError deep in the warm start)."""
+    from hzd_pin import optimization
+    from hzd_pin.errors import ParameterError
+    from hzd_pin.gait import Gait
+    from hzd_pin.optimization import OptimizationResult, solve
+
+    seen = []
+
+    def fake_solve(robot, ground, speed, options, init, progress):
+        seen.append(init)
+        return None, OptimizationResult(True, "fake", np.zeros(1), 0.2, 0.0, 1, 1, 0.01, [])
+
+    monkeypatch.setattr(optimization, "_solve", fake_solve)
+    for init in (str(BUNDLED / "rigid_2.0.json"), BUNDLED / "rigid_2.0.json"):
+        solve(robot, load_ground("rigid"), 2.0, init=init)
+        assert isinstance(seen[-1], Gait) and seen[-1].speed == 2.0
+    solve(robot, load_ground("rigid"), 2.0, init=seen[-1])
+    assert seen[-1] is seen[-2]
+    with pytest.raises(ParameterError, match="init must be a Gait, a gait file's path or None .*, got dict"):
+        solve(robot, load_ground("rigid"), 2.0, init={"speed": 2.0})
+    assert len(seen) == 3
+
+
 @pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
 def test_sizes_count_the_stability_rows(robot, name):
     """With the bound, a failed evaluation's residuals (what a failed Jacobian column is differenced
