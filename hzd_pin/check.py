@@ -27,13 +27,17 @@ from .stability import floquet_finite_difference, floquet_variational
 from .step import HybridRunner, StepOptions
 
 __all__ = ["check_gait", "check_loaded_gait", "checked_gait", "polish_gait", "problem_of_gait", "PERIODICITY_TOL",
-           "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL"]
+           "CONSTRAINT_TOL", "COT_RTOL", "ENERGY_RTOL", "FLOQUET_AGREEMENT_TOL"]
 
 PERIODICITY_TOL = 1e-6  # |z_next - z_s+| relative to max(|z|, 1)
 CONSTRAINT_TOL = 1e-5  # scaled constraint violation accepted by check (optimizer target 1e-6)
 COT_RTOL = 1e-3  # recomputed CoT vs the file's
 ENERGY_RTOL = 1e-6  # energy balance of the re-simulated step (hzd_pin.energy), relative to the positive work
 NORMALISATION_TOL = 1e-6  # m; xi stored vs implied by z_s+, z_f+, t_f of the re-solved orbit (a micrometre)
+# max |Lambda| by the variational route (fundamental matrices and saltation matrices) against the
+# finite-difference Poincare map: measured on the bundled gaits 4e-9..5e-7 apart; a wrong saltation
+# matrix or an orbit that is not what the file says moves them apart by far more
+FLOQUET_AGREEMENT_TOL = 1e-4
 
 
 def _group(name: str) -> str:
@@ -138,6 +142,9 @@ def check_gait(path) -> dict:
             failures.append(f"periodicity error {periodicity:.2e} > {PERIODICITY_TOL:g}")
         if abs(cot - gait.cost_of_transport) > COT_RTOL * max(abs(gait.cost_of_transport), 1e-12):
             failures.append(f"cost of transport {cot:.5f} differs from the file's {gait.cost_of_transport:.5f}")
+        if np.isfinite(fd.max_abs) and abs(floquet.max_abs - fd.max_abs) > FLOQUET_AGREEMENT_TOL:  # (nan: reported above)
+            failures.append(f"max |Lambda| variational {floquet.max_abs:.6f} and finite-difference {fd.max_abs:.6f} "
+                            f"differ by more than {FLOQUET_AGREEMENT_TOL:g}")
         if max_floquet is not None and floquet.max_abs >= max_floquet:
             failures.append(f"max |Lambda| {floquet.max_abs:.8f} >= bound {max_floquet}")
     lines.append(f"  constraint margins (scaled; >= -{CONSTRAINT_TOL:g} holds, equalities show -|residual|):")

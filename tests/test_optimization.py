@@ -881,6 +881,26 @@ def test_gait_file_of_a_point_on_the_floquet_bound_passes_check(robot, tmp_path)
     assert report["passed"], report["lines"][-1]
 
 
+def test_check_fails_when_the_two_floquet_routes_disagree(monkeypatch):
+    """check compares max |Lambda| by the variational route with the finite-difference Poincare map:
+    the bundled gait passes (the two agree to ~1e-8); the same file with the finite-difference route
+    shifted by 1e-3 (what a wrong saltation matrix would do) fails, naming the disagreement."""
+    import dataclasses
+
+    from hzd_pin import check
+
+    report = check.check_gait(BUNDLED / "rigid_2.0.json")
+    assert report["passed"], report["lines"][-1]
+    assert abs(report["max_abs_variational"] - report["max_abs_finite_difference"]) < 1e-2 * check.FLOQUET_AGREEMENT_TOL
+    real = check.floquet_finite_difference
+    monkeypatch.setattr(check, "floquet_finite_difference",
+                        lambda run, z: dataclasses.replace(real(run, z), max_abs=real(run, z).max_abs + 1e-3))
+    report = check.check_gait(BUNDLED / "rigid_2.0.json")
+    assert not report["passed"]
+    assert report["failures"] == [f"max |Lambda| variational {report['max_abs_variational']:.6f} and finite-difference "
+                                  f"{report['max_abs_finite_difference']:.6f} differ by more than 0.0001"]
+
+
 def test_polish_repairs_a_gait_file_whose_orbit_drifted(robot, tmp_path, monkeypatch):
     """The file of the same point built as before the re-solve guard (the drifted orbit kept)
     fails check; hzd-pin polish makes it again from its own point and it passes, CoT unchanged."""
