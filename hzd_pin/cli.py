@@ -134,7 +134,7 @@ def _cmd_optimize(args) -> int:
         raise HzdPinError(f"--min-flight-time must be in [0, 0.5] s, got {args.min_flight_time}")
     if not 0.0 <= args.swing_clearance <= 0.2:
         raise HzdPinError(f"--swing-clearance must be in [0, 0.2] m, got {args.swing_clearance}")
-    if not 1e-3 <= args.objective_scale <= 1e4:
+    if args.objective_scale is not None and not 1e-3 <= args.objective_scale <= 1e4:
         raise HzdPinError(f"--objective-scale must be in [1e-3, 1e4], got {args.objective_scale}")
     if not 1 <= args.jobs <= 64:
         raise HzdPinError(f"--jobs must be in [1, 64], got {args.jobs}")
@@ -255,9 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scipy optimizer (default SLSQP; see the README for the measured comparison)")
     opt.add_argument("--max-iterations", type=int, default=OptimizationOptions.max_iterations,
                      help="per optimizer stage (default %(default)s)")
-    opt.add_argument("--objective-scale", type=float, default=OptimizationOptions.objective_scale, metavar="C",
-                     help="SLSQP minimizes C * CoT (default %(default)s); the cold start's result depends on C "
-                          "(measured in the README); try 10-100 on rigid ground")
+    opt.add_argument("--objective-scale", type=float, default=None, metavar="C",
+                     help="SLSQP minimizes C * CoT (default 10 on rigid ground, 1 on compliant ground); the result "
+                          "depends on C (measured in the README)")
     opt.add_argument("--jobs", type=int, default=_default_jobs(), metavar="N",
                      help="processes sharing each finite-difference Jacobian (default %(default)s: this machine's "
                           "cores, at most 4; same result for any N)")

@@ -163,6 +163,16 @@ RATE_FD_STEP = 1e-6  # s; rigid ground: central difference of the contact force 
 # ONSET_ZERO it starts flat (dz**nu, nu > 1: 1e-300**0.14 ~ 1e-43), above ONSET_INFINITE infinitely steep
 ONSET_ZERO, ONSET_INFINITE = 1e-6, 1e20
 METHODS = ("SLSQP", "trust-constr")  # scipy.optimize.minimize methods (OptimizationOptions.method)
+# OptimizationOptions.objective_scale's default per ground kind.  Measured (session 21, one run per
+# case -- SLSQP is deterministic --, |Lambda| <= 1, CoT of C = 1 / 10 / 100): rigid cold starts 2.0 m/s
+# 0.1643 / 0.1443 / 0.1441, 2.6 m/s 0.2188 / 0.1922 / 0.1984, 3.2 m/s 0.2329 / 0.2175 / 0.2257, rigid
+# warm start 2.0 -> 2.3 m/s 0.1769 / 0.1733 / 0.1712, every stage on its 60-iteration cap but 2.0 m/s's
+# stage 2 at C = 10 / 100 (44 / 55); the 2.0 m/s cold start's wall time unchanged (median of 3, 2
+# processes: 75.0 s at C = 10 against one run of 75.0 s at C = 1);
+# peat cold start 2.0 m/s 0.1830 / 0.1871 (C on every stage; with 10 on its rigid stage only 0.1935,
+# so _from_rigid uses the compliant problem's C there), warm 2.1 -> 2.0 m/s 0.1705 in 14
+# iterations / 0.1692 in 42 (3.4x the time), warm 2.0 -> 2.3 m/s 0.1978 / 0.1923 (60 / 60)
+OBJECTIVE_SCALE = {"rigid": 10.0, "compliant": 1.0}
 RIGID_TOUCHDOWN_XI = -0.05  # m; cold start on rigid ground: CoM 5 cm behind the foot at touchdown
 
 
@@ -179,13 +189,10 @@ class OptimizationOptions:
     max_iterations: int = 60
     tolerance: float = 1e-6  # trust-constr gtol / xtol; SLSQP ftol
     # SLSQP minimizes objective_scale * CoT.  Its quasi-Newton model starts from the identity
-    # Hessian in the scaled variables, so this sets the length of its first steps; the capped cold
-    # start's result depends on it, but not one way.  Measured, cold start, |Lambda| <= 1 (CoT,
-    # wall s): rigid 2.0 m/s: 1 -> 0.1639 (106), 10 -> 0.1449 (102), 30 -> 0.1479 (77), 100 ->
-    # 0.1437 (62), 300 -> 0.1464 (117), 1000 -> 0.1451 (136); rigid 2.6 m/s: 1 -> 0.2191, 100 ->
-    # 0.2048; rigid 3.2 m/s: 1 -> 0.2481, 100 -> 0.2908; peat 2.0 m/s: 1 -> 0.1668 (253), 10 ->
-    # 0.1879 (368), 100 -> 0.1738 (308).  Default 1 (no scale wins everywhere); --objective-scale
-    objective_scale: float = 1.0
+    # Hessian in the scaled variables, so this sets the length of its first steps; the capped
+    # stages' result depends on it.  None (default): OBJECTIVE_SCALE of the ground kind (10 on
+    # rigid ground, 1 on compliant ground; measured, see there); --objective-scale
+    objective_scale: float | None = None
     # accept a point whose scaled max violation is below this: 10x the noise floor of the residuals
     # at the optimizer's rtol 1e-9 (measured ~1e-6); the gait file is then polished to 1e-9 at rtol 1e-12
     constraint_tolerance: float = 1e-5
@@ -248,6 +255,8 @@ class OptimizationOptions:
                     raise ParameterError(f"{name} must be an integer >= {least}, got {value!r}")
         for name in ("tolerance", "objective_scale", "constraint_tolerance"):
             value = getattr(self, name)
+            if name == "objective_scale" and value is None:
+                continue  # the ground kind's OBJECTIVE_SCALE
             if not (is_number(value) and 0.0 < value < np.inf):
                 raise ParameterError(f"{name} must be a number > 0, got {value!r}")
         for name in ("swing_clearance", "floquet_backoff", "stall_rtol", "min_flight_time"):
@@ -349,6 +358,12 @@ class GaitProblem:
         slope = float(self.ground.normal.partials(SURFACE_LIMIT_DZ, 1.0)[0])  # dF_z/d dz at dz -> 0+, N/m
         surface = "equality" if slope < ONSET_ZERO else (None if slope > ONSET_INFINITE else "cone")
         return {"touchdown": surface, "takeoff": surface if self._penetration_takeoff() else "cone"}
+
+    @property
+    def objective_scale(self) -> float:
+        """C of SLSQP's objective C * CoT: the option, else the ground kind's OBJECTIVE_SCALE."""
+        c = self.options.objective_scale
+        return OBJECTIVE_SCALE[self.kind] if c is None else float(c)
 
     # ------------------------------------------------------------- structure
     def duration_bounds(self) -> tuple[float, float]:
@@ -1289,7 +1304,7 @@ def _optimize_once(problem: GaitProblem, x0, progress, max_iterations: int, firs
                       "max_abs": float(out.get("max_abs", np.nan)), "time": time.perf_counter() - t0})
 
     # (OptimizationOptions.objective_scale; trust-constr unscaled: not measured with a scale)
-    c = opts.objective_scale if opts.method == "SLSQP" else 1.0
+    c = problem.objective_scale if opts.method == "SLSQP" else 1.0
     fun = lambda y: c * problem.evaluate(y * S)["cot"]  # noqa: E731
     eq = lambda y: problem.evaluate(y * S)["eq"]  # noqa: E731
     ineq = lambda y: problem.evaluate(y * S)["ineq"]  # noqa: E731
@@ -1470,7 +1485,7 @@ def gait_from_solution(problem: GaitProblem, x, result: OptimizationResult | Non
     solver = {"optimizer": problem.options.method, "max_floquet": problem.options.max_floquet,
               "swing_clearance_m": problem.options.swing_clearance,
               "min_flight_time_s": problem.options.min_flight_time,
-              "objective_scale": problem.options.objective_scale,
+              "objective_scale": problem.objective_scale,
               "derivatives": "forward differences, block-sparse over the two shooting segments"
                              + ("" if problem.options.max_floquet is None or problem.kind == "rigid" else
                                 f"; the h_Lambda rows reused while max |Lambda| is more than {FLOQUET_LAZY_MARGIN} "
@@ -1560,8 +1575,12 @@ def _from_rigid(robot, ground, problem: GaitProblem, options: OptimizationOption
 
     if progress is not None:
         progress({"message": "rigid ground first (homotopy to compliant ground)"})
+    # the compliant problem's objective scale on the rigid stage too (measured, peat 2.0 m/s: with
+    # the rigid ground's 10 the rigid stage ended at CoT 0.1475 instead of 0.1852, and the compliant
+    # gait from it at 0.1935 instead of 0.1830)
     rigid, rigid_result = solve(robot, RigidGround("rigid", ground.mu), problem.speed,
-                                replace(options, max_floquet=None), progress=progress)
+                                replace(options, max_floquet=None, objective_scale=problem.objective_scale),
+                                progress=progress)
     stages = tuple(dict(stage, stage=f"rigid ground first: {stage['stage']}") for stage in rigid_result.stages)
     if not rigid_result.success:
         if progress is not None:

@@ -549,6 +549,11 @@ def test_objective_scale_multiplies_what_slsqp_sees_and_nothing_else(robot, monk
     np.testing.assert_allclose(g100, 100.0 * g1, rtol=1e-12)
     np.testing.assert_array_equal(e100, e1)
     assert cot100 == cot1 == pytest.approx(f1, rel=1e-12)
+    # the default (None) is the ground kind's: 10 on rigid ground, 1 on compliant ground
+    assert optimization.OBJECTIVE_SCALE == {"rigid": 10.0, "compliant": 1.0}
+    assert GaitProblem(robot, load_ground("rigid"), 2.0).objective_scale == 10.0
+    assert GaitProblem(robot, load_ground("peat"), 2.0).objective_scale == 1.0
+    assert GaitProblem(robot, load_ground("peat"), 2.0, OptimizationOptions(objective_scale=3.0)).objective_scale == 3.0
 
 
 def test_slsqp_progress_reports_accepted_iterates_not_trial_points(robot, monkeypatch):
@@ -594,8 +599,10 @@ def test_solve_records_every_stage_of_a_cold_compliant_start(robot, monkeypatch)
     from hzd_pin.optimization import OptimizationResult, solve
 
     counts = iter([11, 22, 33])
+    scales = []  # (ground kind, SLSQP's objective scale) of each stage
 
     def fake_optimize(problem, x0, progress=None):
+        scales.append((problem.kind, problem.objective_scale))
         return OptimizationResult(True, "fake", np.array(x0, float), 0.2, 0.0, next(counts), 1, 0.01, [])
 
     monkeypatch.setattr(optimization, "optimize_gait", fake_optimize)
@@ -606,6 +613,8 @@ def test_solve_records_every_stage_of_a_cold_compliant_start(robot, monkeypatch)
         ("rigid ground first: optimize", 11), ("stage 1: without the stability bound", 22),
         ("stage 2: with max |Lambda| <= 1.0", 33)]
     assert result.iterations == 33 and result.total_wall_time >= 0.0
+    # the rigid stage of the homotopy runs with the compliant problem's objective scale, not rigid ground's 10
+    assert scales == [("rigid", 1.0), ("compliant", 1.0), ("compliant", 1.0)]
 
 
 def test_bad_speed_options_and_ground_are_one_line_errors(robot):
