@@ -67,6 +67,9 @@ def register(subparsers) -> None:
     p.add_argument("--max-iterations", type=int, default=d.max_iterations, help="per optimizer stage (default %(default)s)")
     p.add_argument("--swing-clearance", type=float, default=d.swing_clearance, metavar="M")
     p.add_argument("--min-flight-time", type=float, default=d.min_flight_time, metavar="S")
+    p.add_argument("--objective-scale", type=float, default=None, metavar="C",
+                   help="SLSQP minimizes C * CoT (default: 10 on rigid ground, 1 on compliant; study folders "
+                        "written before that default resume with 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="study folder (created; its parent must exist)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None, help="local worker processes (default: 1 per core)")
@@ -95,7 +98,8 @@ def _cmd_sweep(args) -> int:
         stiffness=_floats(args.stiffness, "--stiffness"), continuation=args.continuation,
         chain_length=args.chain_length, urdf=args.urdf or "", seeds=args.seeds,
         cold_fallback=not args.no_cold_fallback, method=args.method, max_iterations=args.max_iterations,
-        swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time)
+        swing_clearance=args.swing_clearance, min_flight_time=args.min_flight_time,
+        objective_scale=args.objective_scale)
     out = Path(args.out)
     if args.scheduler is not None:
         if args.scheduler.startswith(("tcp://", "tls://")) and not args.quiet:

@@ -56,6 +56,9 @@ __all__ = ["StudyParameters", "Point", "Chain", "run_study", "solve_point", "stu
 
 STUDY_FILE = "study.toml"
 BUNDLED_SEEDS = "<bundled>"  # study.toml's seeds: the gaits shipped with hzd-pin, wherever it is installed
+GROUND_DEFAULT_SCALE = "<ground default>"  # study.toml's objective_scale: optimization.OBJECTIVE_SCALE per ground kind
+# the objective scale of a study.toml written without one: before session 21 the default was 1 on both grounds
+PRE_DEFAULT_SCALE = 1.0
 TABLE_COLUMNS = (
     "key", "ground", "ground_kind", "stiffness", "max_floquet", "speed", "status", "check_passed", "check_failures",
     "reason", "start",
@@ -120,6 +123,9 @@ class StudyParameters:
     chain_length : points per chain (the unit of parallel work)
     seeds : folder of gait files to start chains from (default: the bundled ``gaits/``); ``""``: none
     cold_fallback : when a point's warm starts fail, try a cold start (rigid first, ~10 min on peat)
+    objective_scale : SLSQP's C (``OptimizationOptions.objective_scale``); None: the ground kind's
+        default (10 rigid, 1 compliant).  A ``study.toml`` without it was written before that
+        default, with 1 on both grounds, and resumes only with ``objective_scale=1``
     """
 
     grounds: tuple = ("rigid", "peat")
@@ -135,6 +141,7 @@ class StudyParameters:
     max_iterations: int = 60
     swing_clearance: float = 0.02
     min_flight_time: float = 0.0
+    objective_scale: float | None = None
 
     def __post_init__(self):
         from .ground import is_number
@@ -173,12 +180,18 @@ class StudyParameters:
             raise StudyError(f"swing_clearance must be in [0, 0.2] m, got {self.swing_clearance}")
         if not 0.0 <= self.min_flight_time <= 0.5:
             raise StudyError(f"min_flight_time must be in [0, 0.5] s, got {self.min_flight_time}")
+        if self.objective_scale is not None and not (is_number(self.objective_scale)
+                                                     and 1e-3 <= self.objective_scale <= 1e4):
+            raise StudyError(f"objective_scale must be in [1e-3, 1e4] (None: the ground's default), "
+                             f"got {self.objective_scale!r}")
 
     # a TOML document has no null and no tuple: BUNDLED_SEEDS for the bundled seeds (not their
-    # path, which moves with the checkout), "" for no seeds folder, lists for tuples
+    # path, which moves with the checkout), "" for no seeds folder, GROUND_DEFAULT_SCALE for the
+    # ground kinds' objective scales, lists for tuples
     def to_dict(self) -> dict:
         d = asdict(self)
         d["seeds"] = BUNDLED_SEEDS if self.seeds is None else self.seeds
+        d["objective_scale"] = GROUND_DEFAULT_SCALE if self.objective_scale is None else self.objective_scale
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
     @classmethod
@@ -187,7 +200,12 @@ class StudyParameters:
         unknown = sorted(set(d) - known)
         if unknown:
             raise StudyError(f"unknown study parameters: {', '.join(unknown)}")
-        return cls(**{**d, "seeds": None}) if d.get("seeds") == BUNDLED_SEEDS else cls(**d)
+        d = dict(d)
+        if d.get("seeds") == BUNDLED_SEEDS:
+            d["seeds"] = None
+        if d.get("objective_scale") == GROUND_DEFAULT_SCALE:
+            d["objective_scale"] = None
+        return cls(**d)
 
 
 def bundled_seeds() -> Path:
@@ -334,7 +352,8 @@ def _options(params: StudyParameters, point: Point):
 
     return OptimizationOptions(method=params.method, max_iterations=params.max_iterations,
                                max_floquet=None if math.isinf(point.max_floquet) else point.max_floquet,
-                               swing_clearance=params.swing_clearance, min_flight_time=params.min_flight_time)
+                               swing_clearance=params.swing_clearance, min_flight_time=params.min_flight_time,
+                               objective_scale=params.objective_scale)
 
 
 def _summary(gait, mass: float) -> dict:
@@ -538,6 +557,7 @@ def _study_file_check(params: StudyParameters, out: Path) -> None:
             raise StudyError(f"{path}: not a readable study file ({exc})") from None
         if theirs.get("seeds") == str(bundled_seeds()):
             theirs["seeds"] = BUNDLED_SEEDS  # a folder written before BUNDLED_SEEDS, by this checkout
+        theirs.setdefault("objective_scale", PRE_DEFAULT_SCALE)  # a folder written before the per-ground default
         differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if differ:
             raise StudyError(f"{out} holds another study ({STUDY_FILE} differs in {', '.join(differ)}); "

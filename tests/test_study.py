@@ -178,6 +178,31 @@ def test_study_file_names_the_bundled_seeds_not_their_path(tmp_path):
         _study_file_check(params, tmp_path)
 
 
+def test_study_file_records_the_objective_scale(tmp_path):
+    """study.toml says "<ground default>" for the ground kinds' objective scales (None) and the number
+    for a given one; the workers' options get it.  A study.toml written before the per-ground
+    default (no objective_scale: made with 1 on both grounds) resumes with objective_scale=1 only."""
+    import tomllib
+
+    from hzd_pin.study import GROUND_DEFAULT_SCALE, Point, _options, _study_file_check
+
+    params = StudyParameters(grounds=("rigid",), speeds=(2.0,))
+    assert params.to_dict()["objective_scale"] == GROUND_DEFAULT_SCALE
+    assert StudyParameters.from_dict(params.to_dict()) == params  # None again
+    three = StudyParameters(grounds=("rigid",), speeds=(2.0,), objective_scale=3.0)
+    assert StudyParameters.from_dict(three.to_dict()) == three
+    point = Point("rigid", "rigid", "rigid", 1.0, 2.0, 1.0)
+    assert _options(params, point).objective_scale is None and _options(three, point).objective_scale == 3.0
+    _study_file_check(params, tmp_path)
+    text = (tmp_path / "study.toml").read_text()
+    assert tomllib.loads(text)["objective_scale"] == GROUND_DEFAULT_SCALE
+    (tmp_path / "study.toml").write_text("".join(line for line in text.splitlines(keepends=True)
+                                                 if not line.startswith("objective_scale")))
+    with pytest.raises(StudyError, match="differs in objective_scale"):
+        _study_file_check(params, tmp_path)
+    _study_file_check(StudyParameters(grounds=("rigid",), speeds=(2.0,), objective_scale=1.0), tmp_path)  # resumes
+
+
 def test_another_study_in_the_same_folder_is_refused(killed_and_resumed):
     with pytest.raises(StudyError, match="holds another study"):
         run_study(StudyParameters(grounds=("rigid",), speeds=(2.5,)), killed_and_resumed[0], progress=False)
@@ -573,7 +598,7 @@ def test_stiffness_series_start_at_the_ground_as_given():
 @pytest.mark.parametrize("kwargs", [dict(speeds=(0.1,)), dict(max_floquet=(0.0,)), dict(stiffness=(-1.0,)),
                                     dict(continuation="mass"), dict(chain_length=0), dict(method="nelder-mead"),
                                     dict(grounds="peat"), dict(speeds=2.0), dict(max_floquet=1.0), dict(speeds=("2.0",)),
-                                    dict(grounds=(1,))])
+                                    dict(grounds=(1,)), dict(objective_scale=0.0), dict(objective_scale="10")])
 def test_bad_parameters_are_one_line_errors(kwargs):
     """Out-of-range values, and the API's type slips (a string for a tuple of grounds -- it would
     iterate its letters --, a number for a tuple, strings for numbers), are one-line StudyErrors."""
