@@ -902,8 +902,12 @@ def test_check_fails_when_the_two_floquet_routes_disagree(monkeypatch):
     assert report["passed"], report["lines"][-1]
     assert abs(report["max_abs_variational"] - report["max_abs_finite_difference"]) < 1e-2 * check.FLOQUET_AGREEMENT_TOL
     real = check.floquet_finite_difference
-    monkeypatch.setattr(check, "floquet_finite_difference",
-                        lambda run, z: dataclasses.replace(real(run, z), max_abs=real(run, z).max_abs + 1e-3))
+
+    def shifted(run, z):
+        fd = real(run, z)
+        return dataclasses.replace(fd, max_abs=fd.max_abs + 1e-3)
+
+    monkeypatch.setattr(check, "floquet_finite_difference", shifted)
     report = check.check_gait(BUNDLED / "rigid_2.0.json")
     assert not report["passed"]
     assert report["failures"] == [f"max |Lambda| variational {report['max_abs_variational']:.6f} and finite-difference "
