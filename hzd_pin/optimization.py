@@ -402,8 +402,10 @@ class GaitProblem:
             variational = self.options.max_floquet is not None
         n = phase.dim
         try:
-            # the flight in closed form where it applies (exact: no integrator error in its columns)
-            arc = run.flight.arc(z0, duration) if which == "flight" else None
+            # the flight and the rigid stance in closed form where that applies (FlightArc, PinnedArc:
+            # no integrator error in their columns); the compliant stance is integrated
+            closed_form = getattr(phase, "arc", None)
+            arc = closed_form(z0, duration) if closed_form is not None else None
             if arc is not None:
                 dense, z_end, phi = arc, arc.y_end, (arc.phi if variational else None)
             else:
@@ -449,8 +451,8 @@ class GaitProblem:
 
     def _path_constraints(self, run: HybridRunner, which: str, Z) -> np.ndarray:
         """h at the states ``Z`` (n, N) of one phase, scaled to O(1), feasible when >= 0
-        (eqs. 21-22); (N, rows).  The contact force is per sample (the stance laws' scalar
-        code), the posture terms and q_b at all samples in one product each."""
+        (eqs. 21-22); (N, rows).  The compliant contact force is per sample (the stance laws'
+        scalar code), the rigid one, the posture terms and q_b at all samples in one product each."""
         weight = self.mass * GRAVITY
         Z = np.asarray(Z, dtype=float)
         if which == "ssp":
@@ -461,10 +463,10 @@ class GaitProblem:
                 stance_z = -np.array([c.deformation[1] for c in contacts])
                 x, zc, theta = Z[0], Z[1], Z[2]
             else:
-                # per sample the force, then the pitch and height: geometry's one-entry cache
-                # holds this xi from the force's call
-                fx, fz, theta, zc = np.array([(*run.ssp.contact_force(z), *run.ssp.geometry(z[0])[:2])
-                                              for z in Z.T]).T
+                geometry = run.ssp.geometry_at(Z[0])
+                theta, zc = geometry[:2]
+                _, xidd, _, zdd = run.ssp.accelerations_at(Z, geometry=geometry)
+                fx, fz = self.mass * xidd, self.mass * (zdd + GRAVITY)  # RigidStance.contact_force
                 stance_z = np.zeros(Z.shape[1])
                 x = Z[0]
             rx, rz = run.ssp.posture.terms_at(vc.phase(x), SWING_TERMS)

@@ -102,29 +102,40 @@ class PostureMap:
 
     def terms_at(self, s, rows) -> np.ndarray:
         """Selected fields at many phases ``s`` (N,), (len(rows), N)."""
-        return np.array([self.flat(si)[rows] for si in np.asarray(s, float)]).reshape(-1, len(rows)).T
+        return self.flat_at(np.asarray(s, dtype=float).ravel())[:, rows].T
 
     def __call__(self, s: float) -> Posture:
         return _unflatten(s, self.flat(s))
 
+    def flat_at(self, s) -> np.ndarray:
+        """:meth:`flat` at many phases ``s`` (N,), (N, 37): the posture polynomials of all in one
+        product each, then one Pinocchio pass per phase -- forward kinematics with ``v = dq/ds``,
+        ``a = d2q/ds2``, the CoM, both feet relative to it, the centroidal map and its variation
+        (``dq``, ``ddq`` vanish on the root columns, so the products only see the joints)."""
+        model, data = self._model, self._data
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        powers = s[:, None] ** self._k  # (N, M + 1)
+        out = np.empty((s.size, 37))
+        out[:, 0:7], out[:, 7:14] = powers @ self._C.T, powers[:, :-1] @ self._C1.T
+        out[:, 14:21] = powers[:, :-2] @ self._C2.T
+        frames = [(fid, 21 + 6 * k) for k, fid in enumerate(self._foot_ids)]
+        for row in out:
+            q, dq, ddq = row[0:7], row[7:14], row[14:21]
+            pin.forwardKinematics(model, data, q, dq, ddq)
+            pin.centerOfMass(model, data, q, dq, ddq, False)
+            com, vcom, acom = data.com[0][::2], data.vcom[0][::2], data.acom[0][::2]
+            for fid, j in frames:
+                row[j:j + 2] = pin.updateFramePlacement(model, data, fid).translation[::2] - com
+                row[j + 2:j + 4] = pin.getFrameVelocity(model, data, fid, _WORLD).linear[::2] - vcom
+                row[j + 4:j + 6] = pin.getFrameClassicalAcceleration(model, data, fid, _WORLD).linear[::2] - acom
+            pin.computeCentroidalMapTimeVariation(model, data, q, dq)
+            sigma, dsigma = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
+            row[33:37] = sigma[2], dsigma[2], sigma @ dq, dsigma @ dq + sigma @ ddq
+        return out
+
     def flat(self, s: float) -> np.ndarray:
         """The fields of :class:`Posture` at ``s`` (all but ``s``) as one flat (37,) vector."""
-        model, data = self._model, self._data
-        p = np.power(s, self._k)  # [1, s, ..., s^M]
-        q, dq, ddq = self._C @ p, self._C1 @ p[:-1], self._C2 @ p[:-2]
-        pin.forwardKinematics(model, data, q, dq, ddq)
-        pin.centerOfMass(model, data, q, dq, ddq, False)
-        com, vcom, acom = data.com[0][::2], data.vcom[0][::2], data.acom[0][::2]  # (x, z)
-        feet = []
-        for fid in self._foot_ids:
-            pos = pin.updateFramePlacement(model, data, fid).translation[::2]
-            vel = pin.getFrameVelocity(model, data, fid, _WORLD).linear[::2]
-            acc = pin.getFrameClassicalAcceleration(model, data, fid, _WORLD).linear[::2]
-            feet += (pos - com, vel - vcom, acc - acom)
-        pin.computeCentroidalMapTimeVariation(model, data, q, dq)
-        row, drow = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
-        # dq, ddq vanish on the root columns, so the products only see the joints
-        return np.concatenate([q, dq, ddq, *feet, [row[2], drow[2], row @ dq, drow @ dq + row @ ddq]])
+        return self.flat_at([s])[0]
 
 
 TABLE_DOMAIN = (-0.25, 1.25)  # phases of perturbed steps stay in here; beyond it the exact map is used
@@ -184,7 +195,7 @@ class PostureTable:
 
     def _sample(self, j, n: int) -> np.ndarray:
         """The flattened exact map at the Lobatto points ``j`` of ``n``, (len(j), n_rows)."""
-        return np.array([self.exact.flat(self._center + self._half * np.cos(np.pi * k / n)) for k in j])
+        return self.exact.flat_at(self._center + self._half * np.cos(np.pi * np.asarray(j) / n))
 
     @staticmethod
     def _fit(rows, tol: float):

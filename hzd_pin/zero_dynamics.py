@@ -25,6 +25,7 @@ Units: m, rad, kg m/s, kg m^2/s; forces in N on the foot, world axes.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -35,7 +36,8 @@ from .posture import FOOT_TERMS, JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERM
 from .robot import GRAVITY, FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
-__all__ = ["CompliantStance", "CompliantStanceBatch", "Flight", "FlightArc", "ContactState", "FullState", "TAKEOFF_GUARDS"]
+__all__ = ["CompliantStance", "CompliantStanceBatch", "Flight", "FlightArc", "PinnedArc", "RigidStance", "ContactState",
+           "FullState", "TAKEOFF_GUARDS"]
 
 
 class ContactState(NamedTuple):
@@ -528,19 +530,32 @@ ARC_DEGREE, ARC_TAIL, ARC_TOL = 32, 4, 1e-13
 MIN_ARC_SPEED = 1e-2  # m/s; below this CoM speed the phase hardly moves and the arc is not used
 
 
+@functools.lru_cache(maxsize=4)
+def _lobatto_transform(degree: int) -> np.ndarray:
+    """The matrix from values at the Lobatto points ``cos(pi j / degree)`` of [-1, 1] to the
+    coefficients of their Chebyshev interpolant (a DCT-I; the points of :func:`_lobatto`)."""
+    j = np.arange(degree + 1)
+    weights = np.ones(degree + 1)
+    weights[[0, -1]] = 0.5
+    T = (2.0 / degree) * np.cos(np.pi * np.outer(j, j) / degree) * weights  # [k, j]
+    T[[0, -1]] *= 0.5
+    T.flags.writeable = False
+    return T
+
+
 def _lobatto(lo: float, hi: float, degree: int) -> np.ndarray:
     """Chebyshev-Lobatto points of [lo, hi], degree + 1 of them."""
     return 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.cos(np.pi * np.arange(degree + 1) / degree)
 
 
-def _interpolant(nodes, values, lo: float, hi: float, degree: int):
-    """The Chebyshev interpolant of ``values`` at the Lobatto ``nodes`` of [lo, hi], or None when
-    its last ARC_TAIL coefficients are not below ARC_TOL of the largest (not resolved)."""
+def _interpolant(values, lo: float, hi: float, degree: int):
+    """The Chebyshev interpolant of ``values`` at the Lobatto points ``_lobatto(lo, hi, degree)``, or
+    None when its last ARC_TAIL coefficients are not below ARC_TOL of the largest (not resolved)."""
     from numpy.polynomial import Chebyshev
 
     if not np.all(np.isfinite(values)):
         return None
-    f = Chebyshev.fit(nodes, values, degree, domain=[lo, hi])
+    f = Chebyshev(_lobatto_transform(degree) @ values, domain=[lo, hi])
     c = np.abs(f.coef)
     return f if c[-ARC_TAIL:].max() <= ARC_TOL * max(c.max(), 1e-300) else None
 
@@ -630,8 +645,8 @@ class Flight(_Phase):
             return None
         s = _lobatto(s0, sT, ARC_DEGREE)
         inertia, beta = self.posture.terms_at(s, PITCH_TERMS)
-        a = _interpolant(s, 1.0 / inertia, s0, sT, ARC_DEGREE)
-        b = _interpolant(s, beta / inertia, s0, sT, ARC_DEGREE)
+        a = _interpolant(1.0 / inertia, s0, sT, ARC_DEGREE)
+        b = _interpolant(beta / inertia, s0, sT, ARC_DEGREE)
         if a is None or b is None:
             return None
         return FlightArc(z0, duration, vc, a.integ(lbnd=s0), b.integ(lbnd=s0), a, b)
@@ -749,6 +764,99 @@ def _pinned_accelerations(xi, L, geometry, span: float, m: float):
     return xid, xidd, geometry[3] * xid, geometry[5] * xid * xid + geometry[3] * xidd
 
 
+# the pinned arc (RigidStance.arc): its interval [xi_0, xi_hi] starts at the first-order reach of the
+# stance, xidot_0 T + PINNED_MARGIN, and is widened (at most PINNED_WIDENINGS times) by PINNED_REACH x
+# the time still missing at its end x the speed there; its integrands are interpolated at ARC_DEGREE,
+# then at PINNED_FINE_DEGREE where that does not resolve them
+PINNED_REACH, PINNED_MARGIN, PINNED_WIDENINGS, PINNED_FINE_DEGREE = 1.2, 0.005, 4, 64
+PINNED_NEWTON = 30  # at most this many Newton steps of tau(xi) = t (quadratic: 4-6 from the secant start)
+
+
+def _chebyshev_basis(u, size: int) -> np.ndarray:
+    """T_k(u) for k < size at the points u (N,) of [-1, 1], (N, size)."""
+    return np.cos(np.outer(np.arccos(np.clip(u, -1.0, 1.0)), np.arange(size)))
+
+
+class PinnedArc:
+    """The rigid-ground stance zero dynamics (:class:`RigidStance`) solved by quadrature over
+    ``[0, duration]`` -- no integrator.
+
+    ``Ldot = m g xi`` and ``xidot = L / kappa(xi)`` give ``d(L^2 / 2) / dxi = m g xi kappa(xi)``:
+    the two-dimensional HZD has an integral of motion (the "zero-dynamics energy" of Westervelt et
+    al. [53]), so along the arc::
+
+        L(xi)^2 = L_0^2 + 2 W(xi),   W(xi) = int_{xi_0}^{xi} m g s kappa(s) ds,
+        tau(xi) = int_{xi_0}^{xi} kappa / L ds          (the time to reach xi)
+
+    with ``W`` and ``tau`` antiderivatives of Chebyshev interpolants on ``[xi_0, xi_hi]``.  The
+    state at time t is ``xi = tau^-1(t)`` (Newton) and ``L(xi)``.  The fundamental matrix
+    ``Phi = d(xi_T, L_T) / d(xi_0, L_0)`` follows from differentiating ``tau(xi_T) = T`` and
+    ``L(xi_T)`` (one more integral, ``I_3 = int kappa / L^3``).  Callable like ``solve_ivp``'s
+    dense output: ``arc(t)`` is (2,) or (2, N).
+
+    ``coefficients`` (3, degree + 1): the Chebyshev coefficients of ``w = m g xi kappa``,
+    ``g = kappa / L`` and ``g_3 = kappa / L^3`` in ``u = (2 xi - xi_0 - xi_hi) / (xi_hi - xi_0)``."""
+
+    def __init__(self, z0, duration: float, lo: float, hi: float, coefficients, sign: float):
+        from numpy.polynomial import chebyshev
+
+        self.z0, self.duration = np.asarray(z0, dtype=float), float(duration)
+        self._lo, self._hi, self._sign = lo, hi, sign
+        half = 0.5 * (hi - lo)
+        self._center, self._half = lo + half, half
+        values = np.asarray(coefficients, dtype=float)
+        integrals = chebyshev.chebint(values.T, lbnd=-1.0, scl=half).T  # W, tau, I_3: zero at xi_0
+        # rows w, g | W, tau, I_3, on one basis (the integrals have one more coefficient)
+        self._coefficients = np.vstack([np.pad(values[:2], ((0, 0), (0, 1))), integrals])
+        self._nodes_xi = lo + half * (1.0 + np.cos(np.pi * np.arange(values.shape[1])[::-1] / (values.shape[1] - 1)))
+        self._nodes_tau = self._rows(self._nodes_xi)[3]  # tau at the Lobatto points, increasing: the Newton start
+        self.reaches = bool(self._nodes_tau[-1] >= self.duration)  # else the interval ends before T
+        self.y_end = self(self.duration) if self.reaches else None
+
+    def _rows(self, xi) -> np.ndarray:
+        """``(w, g, W, tau, I_3)`` at ``xi`` (N,), (5, N)."""
+        return self._coefficients @ _chebyshev_basis((np.asarray(xi, dtype=float) - self._center) / self._half,
+                                                     self._coefficients.shape[1]).T
+
+    def missing_reach(self) -> float:
+        """The distance in xi still to go at the interval's end, to first order: (T - tau(xi_hi)) xidot(xi_hi)."""
+        g_hi = self._rows([self._hi])[1, 0]
+        return float((self.duration - self._nodes_tau[-1]) / g_hi)
+
+    def xi_at(self, t) -> np.ndarray:
+        """``tau^-1(t)`` at the times ``t`` (N,): Newton (tau' = g = kappa / L > 0) from the piecewise-linear
+        inverse through the Lobatto points."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        lo, hi = self._lo, self._hi
+        xi = np.interp(t, self._nodes_tau, self._nodes_xi)
+        tiny = 4.0 * np.finfo(float).eps * max(abs(lo), abs(hi))
+        for _ in range(PINNED_NEWTON):
+            w, g, W, tau, I3 = self._rows(xi)
+            step = (tau - t) / g
+            xi = np.clip(xi - step, lo, hi)
+            if np.all(np.abs(step) <= tiny):
+                break
+        return xi
+
+    def __call__(self, t):
+        xi = self.xi_at(t)
+        L = self._sign * np.sqrt(self.z0[1] ** 2 + 2.0 * self._rows(xi)[2])
+        out = np.array([xi, L])
+        return out[:, 0] if np.ndim(t) == 0 else out
+
+    @property
+    def phi(self) -> np.ndarray:
+        """d(xi_T, L_T) / d(xi_0, L_0), (2, 2), from ``tau(xi_T; xi_0, L_0) = T``:
+        ``dL(xi)/dL_0 = L_0 / L``, ``dL(xi)/dxi_0 = -w(xi_0) / L``, hence ``dtau/dL_0 = -L_0 I_3``,
+        ``dtau/dxi_0 = -g(xi_0) + w(xi_0) I_3`` and ``dtau/dxi_T = g(xi_T)`` (g = kappa / L, w = m g xi kappa)."""
+        xi0, L0 = self.z0
+        xiT, LT = self.y_end
+        (w0, wT), (g0, gT), _, _, (_, I3) = self._rows([xi0, xiT])
+        dxi = np.array([(g0 - w0 * I3) / gT, L0 * I3 / gT])  # d xi_T / d(xi_0, L_0)
+        dL = np.array([-w0 / LT, L0 / LT]) + (wT / LT) * dxi
+        return np.array([dxi, dL])
+
+
 class RigidStance(_Phase):
     """Rigid-ground single-support zero dynamics, z = [xi, L] (one degree of underactuation).
 
@@ -800,6 +908,57 @@ class RigidStance(_Phase):
     def kappa_and_derivative(self, xi: float, exact: bool = False):
         """``(kappa, dkappa/dxi)``, closed form (second derivatives of the posture)."""
         return _pinned_kappa(xi, self.geometry(xi, exact), self.constraint.span, self.mass)
+
+    def arc(self, z0, duration: float) -> PinnedArc | None:
+        """The stance from ``z0`` for ``duration`` s by quadrature (:class:`PinnedArc`), or None
+        where that does not apply: the CoM slower than MIN_ARC_SPEED at the start, the interval
+        beyond the posture table or the leg's reach, L or kappa through zero on it (the stance
+        turns back), or the integrands not resolved.  Then the caller integrates the field."""
+        z0 = np.asarray(z0, dtype=float)
+        xi0, L0 = float(z0[0]), float(z0[1])
+        if not (duration > 0.0 and isinstance(self.posture, PostureTable)):
+            return None
+        try:
+            xid0 = L0 / self.kappa(xi0)
+        except (ValueError, ZeroDivisionError):
+            return None
+        if not xid0 > MIN_ARC_SPEED:
+            return None
+        hi = xi0 + xid0 * duration + PINNED_MARGIN
+        for _ in range(PINNED_WIDENINGS + 1):
+            arc = self._arc_on(z0, duration, xi0, hi)
+            if arc is None or arc.reaches:
+                return arc
+            hi += PINNED_REACH * arc.missing_reach() + PINNED_MARGIN
+        return None
+
+    def _arc_on(self, z0, duration: float, lo: float, hi: float) -> PinnedArc | None:
+        """:meth:`arc` on the interval ``[lo, hi]`` of xi (its ``reaches`` says whether T is inside)."""
+        vc, m, L0 = self.constraint, self.mass, float(z0[1])
+        from numpy.polynomial import chebyshev
+
+        if not self.posture.covers(vc.phase(lo), vc.phase(hi)):
+            return None
+        sign = math.copysign(1.0, L0)
+        half = 0.5 * (hi - lo)
+        for degree in (ARC_DEGREE, PINNED_FINE_DEGREE):
+            transform = _lobatto_transform(degree)
+            u = np.cos(np.pi * np.arange(degree + 1) / degree)  # the Lobatto points of _lobatto_transform
+            xi = lo + half * (1.0 + u)
+            try:
+                kappa = _pinned_kappa(xi, self.geometry_at(xi), vc.span, m)[0]
+            except ValueError:  # beyond the leg's reach somewhere on the interval
+                return None
+            w = transform @ (m * GRAVITY * xi * kappa)
+            V = L0 * L0 + 2.0 * (_chebyshev_basis(u, degree + 2) @ chebyshev.chebint(w, lbnd=-1.0, scl=half))  # L^2
+            if not (np.all(np.isfinite(V)) and np.all(V > 0.0) and np.all(sign * kappa > 0.0)):
+                return None
+            L = sign * np.sqrt(V)
+            coefficients = np.array([w, transform @ (kappa / L), transform @ (kappa / L**3)])
+            scale = np.maximum(np.abs(coefficients).max(axis=1), 1e-300)
+            if np.all(np.abs(coefficients[:, -ARC_TAIL:]).max(axis=1) <= ARC_TOL * scale):
+                return PinnedArc(z0, duration, lo, hi, coefficients, sign)
+        return None
 
     def com_height(self, z) -> float:
         """CoM height above the pinned foot, m (0 when the posture cannot reach xi)."""

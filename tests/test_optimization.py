@@ -255,25 +255,31 @@ def test_jacobian_leaves_no_child_behind_when_the_parent_fails(robot, monkeypatc
     assert multiprocessing.active_children() == []
 
 
-@pytest.mark.parametrize("name", ["rigid_2.0", "compliant_2.0"])
-def test_closed_form_flight_segment_equals_the_integrated_one(robot, name, monkeypatch):
-    """The optimizer's flight segment (FlightArc) against solve_ivp of the same flight: every
-    residual, the CoT and max |Lambda| agree to the ODE's tolerance (rtol 1e-9)."""
+@pytest.mark.parametrize("name, which", [("rigid_2.0", "flight"), ("compliant_2.0", "flight"),
+                                         ("rigid_2.0", "stance"), ("rigid_2.0_floquet0.9", "stance")])
+def test_closed_form_segment_equals_the_integrated_one(robot, name, which, monkeypatch):
+    """The optimizer's closed-form segments -- the flight (FlightArc) and the rigid stance (PinnedArc,
+    by quadrature) -- against solve_ivp of the same phase (rtol 1e-9): every residual, the CoT and
+    max |Lambda| agree to the ODE's tolerance."""
     from hzd_pin import zero_dynamics
     from hzd_pin.gait import load_gait
     from hzd_pin.optimization import decision_vector_from_gait
 
+    k, phase, closed_form = {"flight": (1, zero_dynamics.Flight, zero_dynamics.FlightArc),
+                             "stance": (0, zero_dynamics.RigidStance, zero_dynamics.PinnedArc)}[which]
     gait = load_gait(BUNDLED / f"{name}.json")
     prob = GaitProblem(robot, load_ground("rigid" if name.startswith("rigid") else "peat"), gait.speed,
                        OptimizationOptions(max_floquet=1.0))
     x = decision_vector_from_gait(prob, gait)
     arc = prob.evaluate(x)
-    assert isinstance(arc["segments"][1].sol, zero_dynamics.FlightArc)
-    monkeypatch.setattr(zero_dynamics.Flight, "arc", lambda self, z0, duration: None)
+    assert isinstance(arc["segments"][k].sol, closed_form)
+    monkeypatch.setattr(phase, "arc", lambda self, z0, duration: None)
     prob._cache = {}
     ode = prob.evaluate(x)
-    assert not isinstance(ode["segments"][1].sol, zero_dynamics.FlightArc)
-    # measured: eq 9e-10 / 9e-9, other rows 8e-9 / 9e-9, CoT 4e-12 / 5e-11 relative, |Lambda| 9e-9 / 1e-9 (rigid / peat)
+    assert not isinstance(ode["segments"][k].sol, closed_form)
+    # measured, flight (rigid / peat): eq 9e-10 / 9e-9, other rows 8e-9 / 9e-9, CoT 4e-12 / 5e-11 relative,
+    # |Lambda| 9e-9 / 1e-9; stance (|Lambda| <= 1 / 0.9): eq 6e-9 / 2e-8, other rows 2e-8 / 4e-8, CoT 4e-12 /
+    # 3e-11, |Lambda| 3e-10 / 7e-10
     np.testing.assert_allclose(arc["eq"], ode["eq"], rtol=0, atol=1e-7)
     K = STABILITY_ROWS  # the last rows: h_Lambda
     np.testing.assert_allclose(arc["ineq"][:-K], ode["ineq"][:-K], rtol=0, atol=1e-7)

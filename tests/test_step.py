@@ -379,9 +379,14 @@ def test_vectorised_guards_equal_the_scalar_guards(robot):
 @pytest.mark.parametrize("exact", [False, True])
 def test_joint_powers_equal_the_full_state_at_each_node(robot, exact):
     """phase_work's batched joint powers (joint_powers: posture and reduced quantities of all the
-    nodes at once) equal u_i qdot_b,i of full_state node by node, on every phase kind."""
+    nodes at once) equal u_i qdot_b,i of full_state node by node, on every phase kind -- at the
+    quadrature's nodes, which are inside the phase: at the take-off instant itself the stance foot
+    is on the surface to rounding (dz ~ 1e-16 of either sign, depending on the arithmetic's order),
+    where Silva's tangential force switches off, so the two codes may take either side of the law."""
     import json
     from pathlib import Path
+
+    from hzd_pin.gait_builder import gauss_legendre_nodes
 
     data_dir = Path(__file__).parent / "data"
     for fixture in ("periodic_peat.json", "periodic_rigid.json"):
@@ -391,7 +396,7 @@ def test_joint_powers_equal_the_full_state_at_each_node(robot, exact):
         step = run.step(np.array(data["z_ssp_plus"]))
         idx, sign = robot.qb_index(1), robot.qb_sign(1)
         for phase, sol, duration in ((run.ssp, step.sol_ssp, step.t_ssp), (run.flight, step.sol_flight, step.t_flight)):
-            Z = sol(np.linspace(0.0, duration, 9))[:phase.dim]
+            Z = sol(gauss_legendre_nodes(duration, 3, 3)[0])[:phase.dim]
             expected = []
             for z in Z.T:
                 fs = phase.full_state(z, exact=exact)

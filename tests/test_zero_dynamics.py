@@ -217,6 +217,56 @@ def test_flight_arc_declines_where_it_does_not_apply(robot, guess):
 
 
 # --------------------------------------------------------------- rigid stance
+def periodic_rigid_stance(robot):
+    """The rigid stance of the periodic rigid-ground test orbit: (runner, z_s+, t_ssp)."""
+    import json
+    from pathlib import Path
+
+    data = json.loads((Path(__file__).parent / "data" / "periodic_rigid.json").read_text())
+    run = HybridRunner(robot, data["alpha_ssp"], data["alpha_flight"], data["xi_ssp"], data["xi_flight"],
+                       load_ground(data["ground"]))
+    z0 = np.array(data["z_ssp_plus"])
+    return run, z0, run.step(z0).t_ssp
+
+
+@pytest.mark.parametrize("stretch", [1.0, 0.6])
+def test_pinned_arc_is_the_integrated_stance(robot, stretch):
+    """The rigid stance by quadrature (PinnedArc: the integral of motion L^2 = L_0^2 + 2 W(xi) and
+    the time tau(xi)) equals solve_ivp of the pinned field at tight tolerance, over the orbit's
+    stance and a shorter one; its Phi equals the variational equations and central differences
+    of the arc's end state."""
+    from scipy.integrate import solve_ivp
+
+    from hzd_pin.zero_dynamics import PinnedArc
+
+    run, z0, T = periodic_rigid_stance(robot)
+    T *= stretch
+    arc = run.ssp.arc(z0, T)
+    assert isinstance(arc, PinnedArc)
+    ref = solve_ivp(run.ssp, (0.0, T), z0, method="DOP853", rtol=1e-13, atol=1e-14, dense_output=True)
+    t = np.linspace(0.0, T, 37)
+    # measured on the orbit's stance: xi within 2e-14 m, L within 4e-13 kg m^2/s (|L| ~ 15)
+    np.testing.assert_allclose(arc(t), ref.sol(t), rtol=1e-11, atol=1e-12)
+    assert arc(T).shape == (2,) and arc(t).shape == (2, t.size)
+    np.testing.assert_allclose(arc.y_end, ref.y[:, -1], rtol=1e-11, atol=1e-12)
+    var = run.integrate_phase(run.ssp, z0, T, "DOP853", True)
+    np.testing.assert_allclose(arc.phi, var.y[2:, -1].reshape(2, 2), rtol=1e-7, atol=1e-9)
+    assert_jacobian(lambda y: run.ssp.arc(y, T).y_end, z0, arc.phi)
+
+
+def test_pinned_arc_declines_where_it_does_not_apply(robot):
+    run, z0, T = periodic_rigid_stance(robot)
+    assert run.ssp.arc(z0, 5.0) is None  # beyond the posture table
+    assert run.ssp.arc(z0 * [1.0, -1.0], T) is None  # the CoM moves backwards
+    # too slow to get over the foot: L falls through 0 while xi < 0 (the stance turns back)
+    from scipy.integrate import solve_ivp
+
+    slow = np.array([-0.05, 0.5])
+    assert run.ssp.arc(slow, 0.15) is None
+    back = solve_ivp(run.ssp, (0.0, 0.15), slow, method="DOP853", rtol=1e-10, atol=1e-12)
+    assert back.y[1].min() < 0.0  # the integrated field does turn back there
+
+
 @pytest.mark.parametrize("xi", [-0.08, 0.0, 0.1])
 def test_rigid_stance_pins_the_foot_and_conserves_nothing_else(robot, guess, xi):
     run = runner_for(robot, guess, "rigid")
