@@ -78,16 +78,24 @@ POSTURE_Q_ROWS = np.arange(21)  # q(s), dq/ds, d2q/ds2 in the flattened posture 
 TAKEOFF_GUARDS = {ExponentialNormal: _penetration_guard, HertzNormal: _penetration_guard, SilvaNormal: _force_guard}
 
 
-def _solve3(A, b) -> np.ndarray:
-    """``A^-1 b`` for a 3 x 3 ``A`` by Cramer's rule -- the root block of the mass matrix (SPD,
-    well conditioned); 1.5 us against np.linalg.solve's 9 us, called at every quadrature node."""
-    (a, b_, c), (d, e, f), (g, h, i) = A.tolist()
-    r0, r1, r2 = b.tolist()
+def _cramer3(a, b_, c, d, e, f, g, h, i, r0, r1, r2):
+    """The solution of ``[[a, b_, c], [d, e, f], [g, h, i]] x = r`` by Cramer's rule, for floats or
+    arrays of systems (entry by entry)."""
     co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
     det = a * co0 + b_ * co1 + c * co2
-    return np.array([r0 * co0 + b_ * (f * r2 - r1 * i) + c * (r1 * h - e * r2),
-                     a * (r1 * i - f * r2) + r0 * co1 + c * (d * r2 - r1 * g),
-                     a * (e * r2 - r1 * h) + b_ * (r1 * g - d * r2) + r0 * co2]) / det
+    return ((r0 * co0 + b_ * (f * r2 - r1 * i) + c * (r1 * h - e * r2)) / det,
+            (a * (r1 * i - f * r2) + r0 * co1 + c * (d * r2 - r1 * g)) / det,
+            (a * (e * r2 - r1 * h) + b_ * (r1 * g - d * r2) + r0 * co2) / det)
+
+
+def _solve3(A, b) -> np.ndarray:
+    """``A^-1 b`` for 3 x 3 ``A`` by Cramer's rule -- the root block of the mass matrix (SPD, well
+    conditioned); 1.5 us against np.linalg.solve's 9 us for one system -- or for a stack of them
+    (``A`` (N, 3, 3), ``b`` (N, 3)): the full-order lift at every quadrature node at once."""
+    A, b = np.asarray(A, dtype=float), np.asarray(b, dtype=float)
+    if A.ndim == 2:
+        return np.array(_cramer3(*A.ravel().tolist(), *b.tolist()))
+    return np.column_stack(_cramer3(*A.reshape(-1, 9).T, *b.T))
 
 
 def _stance_kinematics(state, terms, m: float, span: float, cos, sin):
@@ -143,36 +151,53 @@ class _Phase:
 
     def _lift(self, x, zc, theta, xd, zd, theta_dot, q_s, dq_s):
         """(q, v) of the Pinocchio model from CoM state, pitch and the posture ``q(s)``, ``dq/ds``
-        (root entries 0).  The CoM and its Jacobian do not depend on the root's translation:
-        both from one pass at the unshifted ``q``."""
-        q = q_s.copy()
-        q[2] = theta
-        com, com_jacobian = self.robot.com_and_jacobian(q)
-        q[:2] = np.array([x, zc]) - com
-        v = dq_s * (xd / self.constraint.span)
-        v[2] = theta_dot
-        v[:2] = np.array([xd, zd]) - com_jacobian @ v
-        return q, v
+        (root entries 0): :meth:`_lift_at` of one state."""
+        Q, V = self._lift_at([x], [zc], [theta], [xd], [zd], [theta_dot], np.asarray(q_s)[None], np.asarray(dq_s)[None])
+        return Q[0], V[0]
+
+    def _lift_at(self, x, zc, theta, xd, zd, theta_dot, Q_s, DQ_s):
+        """(q, v) of the Pinocchio model, each (N, 7), at N states from the CoM state, pitch and the
+        posture ``q(s)``, ``dq/ds`` (N, 7; root entries 0).  The CoM and its Jacobian do not depend
+        on the root's translation: both from one pass at the unshifted ``q``."""
+        Q = np.array(Q_s, dtype=float)
+        Q[:, 2] = theta
+        V = np.asarray(DQ_s, dtype=float) * (np.asarray(xd, dtype=float) / self.constraint.span)[:, None]
+        V[:, 2] = theta_dot
+        for q, v, x_k, z_k, xd_k, zd_k in zip(Q, V, x, zc, xd, zd):  # rows of Q, V: views
+            com, com_jacobian = self.robot.com_and_jacobian(q)
+            rate = com_jacobian @ v  # v[:2] is still 0: the CoM rate of the joints and the pitch
+            q[0], q[1], v[0], v[1] = x_k - com[0], z_k - com[1], xd_k - rate[0], zd_k - rate[1]
+        return Q, V
 
     def _full_order(self, q, v, dq_s, ddq_s, xd, xdd, force) -> FullState:
         """Accelerations and torques from M a + h = B u + J^T F with q_b'' imposed (``dq_s``,
-        ``ddq_s``: the posture's s-derivatives).
+        ``ddq_s``: the posture's s-derivatives): :meth:`_full_order_at` of one state."""
+        force = None if force is None else np.asarray(force, dtype=float)
+        A, tau = self._full_order_at(np.asarray(q)[None], np.asarray(v)[None], np.asarray(dq_s)[None],
+                                     np.asarray(ddq_s)[None], [xd], [xdd], None if force is None else force[None])
+        return FullState(q, v, A[0], tau[0], np.zeros(2) if force is None else force)
 
-        The unactuated rows (root x, z, pitch) give the root accelerations, the actuated
-        rows the torques u.
-        """
+    def _full_order_at(self, Q, V, DQ_s, DDQ_s, xd, xdd, forces):
+        """``(a (N, 7), u (N, 4))`` at N states from M a + h = B u + J^T F with q_b'' imposed
+        (``DQ_s``, ``DDQ_s`` (N, 7): the posture's s-derivatives; ``forces`` (N, 2) on the stance
+        foot, or None in flight).  The unactuated rows (root x, z, pitch) give the root
+        accelerations, the actuated rows the torques u.  One Pinocchio pass per state (CRBA, RNEA,
+        the foot Jacobian), the algebra of all states in one product each."""
         robot = self.robot
         span = self.constraint.span
-        s_dot, s_ddot = xd / span, xdd / span
-        a = ddq_s * s_dot**2 + dq_s * s_ddot  # joints imposed; root rows solved below
-        M = robot.mass_matrix(q)
-        h = robot.nonlinear_effects(q, v)
-        gen = -h.copy()
-        if force is not None:
-            gen += robot.foot_jacobian(q, self.stance_foot).T @ force
-        a[:3] = _solve3(M[:3, :3], gen[:3] - M[:3] @ a)  # the unactuated root rows (a[:3] was 0)
-        tau = self._sign * (M[self._index] @ a - gen[self._index])
-        return FullState(q, v, a, tau, np.zeros(2) if force is None else np.asarray(force, float))
+        s_dot, s_ddot = np.asarray(xd, dtype=float) / span, np.asarray(xdd, dtype=float) / span
+        A = DDQ_s * (s_dot**2)[:, None] + DQ_s * s_ddot[:, None]  # joints imposed; root rows solved below
+        M = np.empty((len(Q), robot.nv, robot.nv))
+        gen = np.empty((len(Q), robot.nv))
+        for k, (q, v) in enumerate(zip(Q, V)):
+            M[k] = robot.mass_matrix(q)
+            gen[k] = -robot.nonlinear_effects(q, v)
+            if forces is not None:
+                gen[k] += robot.foot_jacobian(q, self.stance_foot).T @ forces[k]
+        # the unactuated root rows (A's root columns were 0)
+        A[:, :3] = _solve3(M[:, :3, :3], gen[:, :3] - np.einsum("nij,nj->ni", M[:, :3], A))
+        tau = self._sign * (np.einsum("nij,nj->ni", M[:, self._index], A) - gen[:, self._index])
+        return A, tau
 
     def joint_powers(self, Z, exact: bool = False) -> np.ndarray:
         """The actuators' joint powers ``u_i qdot_b,i`` (W; paper q_b order of this phase's stance
@@ -182,12 +207,10 @@ class _Phase:
         posture, else the table."""
         x, zc, theta, xd, zd, theta_dot, xdd, force = self._lift_quantities(np.asarray(Z, dtype=float), exact)
         rows = (self.exact_posture if exact else self.posture).terms_at(self.constraint.phase(x), POSTURE_Q_ROWS)
-        out = np.empty((x.size, 4))
-        for k in range(x.size):
-            q_s, dq_s, ddq_s = rows[0:7, k], rows[7:14, k], rows[14:21, k]
-            q, v = self._lift(x[k], zc[k], theta[k], xd[k], zd[k], theta_dot[k], q_s, dq_s)
-            fs = self._full_order(q, v, dq_s, ddq_s, xd[k], xdd[k], None if force is None else force[:, k])
-            out[k] = fs.tau * self._sign * v[self._index]
+        Q_s, DQ_s, DDQ_s = rows[0:7].T, rows[7:14].T, rows[14:21].T
+        Q, V = self._lift_at(x, zc, theta, xd, zd, theta_dot, Q_s, DQ_s)
+        _, tau = self._full_order_at(Q, V, DQ_s, DDQ_s, xd, xdd, None if force is None else np.asarray(force).T)
+        out = tau * self._sign * V[:, self._index]
         if not np.all(np.isfinite(out)):  # the array arithmetic does not raise where the scalar code did
             raise ArithmeticError("non-finite joint powers: the phase's map is singular at a quadrature node")
         return out
