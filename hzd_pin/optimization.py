@@ -451,16 +451,16 @@ class GaitProblem:
 
     def _path_constraints(self, run: HybridRunner, which: str, Z) -> np.ndarray:
         """h at the states ``Z`` (n, N) of one phase, scaled to O(1), feasible when >= 0
-        (eqs. 21-22); (N, rows).  The compliant contact force is per sample (the stance laws'
-        scalar code), the rigid one, the posture terms and q_b at all samples in one product each."""
+        (eqs. 21-22); (N, rows).  The contact force, the posture terms and q_b at all samples in one
+        product each (the stance laws' and the pinned stance's array code)."""
         weight = self.mass * GRAVITY
         Z = np.asarray(Z, dtype=float)
         if which == "ssp":
             vc = run.vc_ssp
             if self.kind == "compliant":
-                contacts = [run.ssp.contact(z) for z in Z.T]
-                fx, fz = np.array([c.force for c in contacts]).T
-                stance_z = -np.array([c.deformation[1] for c in contacts])
+                deformation = run.ssp.deformation_at(Z)  # CompliantStance.contact at all samples
+                fx, fz = (np.asarray(f, dtype=float) for f in self.ground.force(*deformation))
+                stance_z = -deformation[1]
                 x, zc, theta = Z[0], Z[1], Z[2]
             else:
                 geometry = run.ssp.geometry_at(Z[0])
