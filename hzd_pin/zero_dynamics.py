@@ -854,7 +854,7 @@ class PinnedArc:
         xi = np.interp(t, self._nodes_tau, self._nodes_xi)
         tiny = 4.0 * np.finfo(float).eps * max(abs(lo), abs(hi))
         for _ in range(PINNED_NEWTON):
-            w, g, W, tau, I3 = self._rows(xi)
+            _, g, _, tau, _ = self._rows(xi)
             step = (tau - t) / g
             xi = np.clip(xi - step, lo, hi)
             if np.all(np.abs(step) <= tiny):
