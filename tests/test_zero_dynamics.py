@@ -245,7 +245,7 @@ def test_pinned_arc_is_the_integrated_stance(robot, stretch):
     assert isinstance(arc, PinnedArc)
     ref = solve_ivp(run.ssp, (0.0, T), z0, method="DOP853", rtol=1e-13, atol=1e-14, dense_output=True)
     t = np.linspace(0.0, T, 37)
-    # measured on the orbit's stance: xi within 2e-14 m, L within 4e-13 kg m^2/s (|L| ~ 15)
+    # measured on the orbit's stance: xi within 2e-14 m, L within 3.1e-13 kg m^2/s (L_0 = 16.9)
     np.testing.assert_allclose(arc(t), ref.sol(t), rtol=1e-11, atol=1e-12)
     assert arc(T).shape == (2,) and arc(t).shape == (2, t.size)
     np.testing.assert_allclose(arc.y_end, ref.y[:, -1], rtol=1e-11, atol=1e-12)
