@@ -864,23 +864,24 @@ class GaitProblem:
         ssp_vars, flight_vars, _ = self.blocks()
         seg_s0, seg_f0 = base["segments"] if base["segments"] else (None, None)
         out_columns = self._batched_columns(plan, base, indices) if plan is not None else {}
-        for i in indices:
-            i = int(i)
-            if i in out_columns:
-                continue
-            xp, h = self._perturbed(x, i)
-            if base["ok"] and i in ssp_vars:
-                out = self.evaluate(xp, segments=lambda run, xp=xp: (
-                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational), seg_f0))
-            elif base["ok"] and i in flight_vars:
-                out = self.evaluate(xp, segments=lambda run, xp=xp: (
-                    seg_s0, self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
-            else:
-                out = self.evaluate(xp, segments=lambda run, xp=xp: (
-                    self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational),
-                    self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
-            out_columns[i] = ((out["cot"] - base["cot"]) / h, (out["eq"] - base["eq"]) / h,
-                              (out["ineq"] - base["ineq"]) / h)
+        with self._postures.finite_differences():  # a column's tables from the base point's
+            for i in indices:
+                i = int(i)
+                if i in out_columns:
+                    continue
+                xp, h = self._perturbed(x, i)
+                if base["ok"] and i in ssp_vars:
+                    out = self.evaluate(xp, segments=lambda run, xp=xp: (
+                        self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational), seg_f0))
+                elif base["ok"] and i in flight_vars:
+                    out = self.evaluate(xp, segments=lambda run, xp=xp: (
+                        seg_s0, self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
+                else:
+                    out = self.evaluate(xp, segments=lambda run, xp=xp: (
+                        self._segment(run, "ssp", xp[L.z_ssp], xp[L.t_ssp], variational),
+                        self._segment(run, "flight", xp[L.z_flight], xp[L.t_flight], variational)))
+                out_columns[i] = ((out["cot"] - base["cot"]) / h, (out["eq"] - base["eq"]) / h,
+                                  (out["ineq"] - base["ineq"]) / h)
         return out_columns
 
     def _perturbed(self, x, i: int):
@@ -906,7 +907,8 @@ class GaitProblem:
             points.append(xp)
             steps.append(h)
         try:
-            runners = [self.runner(p) for p in points]
+            with self._postures.finite_differences():
+                runners = [self.runner(p) for p in points]
         except ValueError:
             return None
         if runners[0].ssp_method != "LSODA":

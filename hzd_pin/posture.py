@@ -24,6 +24,7 @@ positive pitch turns +z towards +x; ``dR/dtheta = R(theta) @ OMEGA``.
 
 from __future__ import annotations
 
+import contextlib
 from typing import NamedTuple
 
 import numpy as np
@@ -110,27 +111,30 @@ class PostureMap:
     def flat_at(self, s) -> np.ndarray:
         """:meth:`flat` at many phases ``s`` (N,), (N, 37): the posture polynomials of all in one
         product each, then one Pinocchio pass per phase -- forward kinematics with ``v = dq/ds``,
-        ``a = d2q/ds2``, the CoM, both feet relative to it, the centroidal map and its variation
-        (``dq``, ``ddq`` vanish on the root columns, so the products only see the joints)."""
+        ``a = d2q/ds2`` (inside ``centerOfMass``), the CoM, both feet relative to it, the centroidal
+        map and its variation (``dq``, ``ddq`` vanish on the root columns, so the products only see
+        the joints).  The CoM and the centroidal map are read through views of the ``Data``'s own
+        storage, which Pinocchio overwrites in place (fetching them anew per pass was a fifth of
+        its cost)."""
         model, data = self._model, self._data
         s = np.atleast_1d(np.asarray(s, dtype=float))
         powers = s[:, None] ** self._k  # (N, M + 1)
         out = np.empty((s.size, 37))
         out[:, 0:7], out[:, 7:14] = powers @ self._C.T, powers[:, :-1] @ self._C1.T
         out[:, 14:21] = powers[:, :-2] @ self._C2.T
+        com, vcom, acom = data.com[0], data.vcom[0], data.acom[0]
+        sigma, dsigma = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
         frames = [(fid, 21 + 6 * k) for k, fid in enumerate(self._foot_ids)]
         for row in out:
             q, dq, ddq = row[0:7], row[7:14], row[14:21]
-            pin.forwardKinematics(model, data, q, dq, ddq)
             pin.centerOfMass(model, data, q, dq, ddq, False)
-            com, vcom, acom = data.com[0][::2], data.vcom[0][::2], data.acom[0][::2]
             for fid, j in frames:
-                row[j:j + 2] = pin.updateFramePlacement(model, data, fid).translation[::2] - com
-                row[j + 2:j + 4] = pin.getFrameVelocity(model, data, fid, _WORLD).linear[::2] - vcom
-                row[j + 4:j + 6] = pin.getFrameClassicalAcceleration(model, data, fid, _WORLD).linear[::2] - acom
+                row[j:j + 2] = (pin.updateFramePlacement(model, data, fid).translation - com)[::2]
+                row[j + 2:j + 4] = (pin.getFrameVelocity(model, data, fid, _WORLD).linear - vcom)[::2]
+                row[j + 4:j + 6] = (pin.getFrameClassicalAcceleration(model, data, fid, _WORLD).linear - acom)[::2]
             pin.computeCentroidalMapTimeVariation(model, data, q, dq)
-            sigma, dsigma = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
-            row[33:37] = sigma[2], dsigma[2], sigma @ dq, dsigma @ dq + sigma @ ddq
+            row[33], row[34] = sigma[2], dsigma[2]
+            row[35], row[36] = sigma @ dq, dsigma @ dq + sigma @ ddq
         return out
 
     def flat(self, s: float) -> np.ndarray:
@@ -169,29 +173,72 @@ class PostureTable:
         Phase interval to tabulate.
     tol : float
         Relative size of the neglected Chebyshev coefficients.
+    near : PostureTable, optional
+        A table of the same robot and stance at nearby Bezier coefficients: this one is made as
+        ``near``'s plus the interpolant of the difference, on fewer points (:meth:`_near_fit`).
     """
 
-    def __init__(self, posture_map: PostureMap, domain=TABLE_DOMAIN, tol: float = TABLE_TOL):
+    def __init__(self, posture_map: PostureMap, domain=TABLE_DOMAIN, tol: float = TABLE_TOL,
+                 near: "PostureTable | None" = None):
         self.exact = posture_map
         self.constraint = posture_map.constraint
         self.domain = (float(domain[0]), float(domain[1]))
         self._center = 0.5 * (self.domain[0] + self.domain[1])
         self._half = 0.5 * (self.domain[1] - self.domain[0])
+        self._blocks: dict = {}  # row selection (bytes) -> its coefficient rows, for terms()
         n = TABLE_START_NODES
         rows = self._sample(np.arange(n + 1), n)
+        if near is not None and near.values is not None and near.domain == self.domain:
+            rows, n = self._near_fit(near, rows, tol)
+            if rows is None:
+                return
         while True:
             coeffs, converged = self._fit(rows, tol)
             if converged or 2 * n > TABLE_MAX_NODES:
                 break
-            refined = np.empty((2 * n + 1, rows.shape[1]))
-            refined[::2] = rows  # the points of n are the even points of 2 n
-            refined[1::2] = self._sample(np.arange(1, 2 * n, 2), 2 * n)
-            rows, n = refined, 2 * n
-        self.nodes = n + 1
+            rows, n = self._refined(rows, n), 2 * n
+        self._set(coeffs, converged, n + 1, rows)
+
+    def _refined(self, rows, n: int) -> np.ndarray:
+        """The samples ``rows`` at the n + 1 Lobatto points and the exact map at the new points of 2 n."""
+        refined = np.empty((2 * n + 1, rows.shape[1]))
+        refined[::2] = rows  # the points of n are the even points of 2 n
+        refined[1::2] = self._sample(np.arange(1, 2 * n, 2), 2 * n)
+        return refined
+
+    def _set(self, coeffs, converged: bool, samples: int, values) -> None:
+        self.nodes = coeffs.shape[1]  # the interpolant's coefficients per field (its degree + 1)
+        self.samples = samples  # the exact map's evaluations it took (Pinocchio passes)
         self.converged = converged
-        self._coeffs = coeffs  # (n_rows, n + 1)
-        self._k = np.arange(n + 1, dtype=float)
-        self._blocks: dict = {}  # row selection (bytes) -> its coefficient rows, for terms()
+        self.values = values  # the exact map at the nodes' Lobatto points (None: a difference table)
+        self._coeffs = coeffs  # (n_rows, nodes)
+        self._k = np.arange(self.nodes, dtype=float)
+
+    def _near_fit(self, near: "PostureTable", rows, tol: float):
+        """The table as ``near``'s plus the interpolant of the difference of the two exact maps
+        (``near``: a table of the same robot, stance and domain at nearby Bezier coefficients, e.g.
+        one finite-difference step away).  The difference is small and as smooth as the posture,
+        so its interpolant converges on fewer of ``near``'s Lobatto points (they are nested): the
+        exact map is sampled at 25, 49, ... of them (``rows``: at the first 25) until the
+        difference's trailing coefficients fall below ``tol`` times the scale of ``near``'s fields
+        -- the absolute accuracy of a table made afresh.  Measured on the bundled gaits'
+        finite-difference columns: the stance difference converges at 49 of 97 points (tails <=
+        5e-15 of the scale; 1.8e-8 at 25), the flight one needs all 49 of 49.  Returns ``(None,
+        None)`` when the table is set, else the samples so far and their grid, from which the
+        table is made afresh."""
+        n, m = near.nodes - 1, rows.shape[0] - 1
+        if n % m or (n // m) & (n // m - 1):
+            return rows, m  # not a doubling of the first grid: the points are not nested
+        scale = np.maximum(np.abs(near._coeffs).max(axis=1), TABLE_FLOOR)
+        while m < n:
+            coeffs, _ = self._fit(rows - near.values[::n // m], tol)
+            if np.all(np.abs(coeffs[:, -TABLE_TAIL:]).max(axis=1) <= tol * scale):
+                total = near._coeffs.copy()
+                total[:, :m + 1] += coeffs
+                self._set(total, near.converged, m + 1, None)
+                return None, None
+            rows, m = self._refined(rows, m), 2 * m
+        return rows, m
 
     def _sample(self, j, n: int) -> np.ndarray:
         """The flattened exact map at the Lobatto points ``j`` of ``n``, (len(j), n_rows)."""
@@ -247,6 +294,9 @@ class PostureTable:
 
 
 POSTURE_CACHE_SIZE = 6  # a Jacobian sweep reuses the two base phases; perturbed alphas are used once
+# a table whose Bezier coefficients differ from a cached table's in one entry, by at most this (rad), is
+# made as that table plus the difference (PostureTable's ``near``); finite-difference steps: 3e-6..1e-4 rad
+NEAR_ALPHA = 1e-3
 
 
 class PostureCache:
@@ -258,6 +308,20 @@ class PostureCache:
         self.size = size
         self._entries: dict = {}
         self.hits = self.misses = 0
+        self._near_tables = False  # inside finite_differences()
+
+    @contextlib.contextmanager
+    def finite_differences(self):
+        """Within it, a table one finite-difference step from a cached one (one Bezier coefficient
+        moved, by at most NEAR_ALPHA) is made from it (:class:`PostureTable`'s ``near``): the
+        optimizer's Jacobian columns (:meth:`hzd_pin.optimization.GaitProblem.jacobians`).  Outside
+        it every table is made afresh, so that a point's tables do not depend on what was
+        evaluated before it."""
+        previous, self._near_tables = self._near_tables, True
+        try:
+            yield self
+        finally:
+            self._near_tables = previous
 
     def get(self, robot: FiveLinkRobot, constraint: VirtualConstraint, stance: int, tabulate: bool):
         """``(PostureMap, table or the map)`` for this robot, constraint and stance."""
@@ -266,13 +330,30 @@ class PostureCache:
         if entry is None:
             self.misses += 1
             exact = PostureMap(robot, constraint, stance)
-            entry = (exact, PostureTable(exact) if tabulate else exact)
+            near = self._near(key, constraint.alpha) if tabulate and self._near_tables else None
+            entry = (exact, PostureTable(exact, near=near) if tabulate else exact)
         else:
             self.hits += 1
         self._entries[key] = entry  # most recent last
         while len(self._entries) > self.size:
             self._entries.pop(next(iter(self._entries)))
         return entry
+
+    def _near(self, key, alpha) -> PostureTable | None:
+        """The cached table made afresh (not itself a difference table) of the same robot and stance
+        whose Bezier coefficients differ from ``alpha`` in exactly one entry, by at most NEAR_ALPHA
+        (rad): the base of a finite-difference column's table (:class:`PostureTable`'s ``near``).
+        The base counts as used (moved last), so that a Jacobian's columns keep it in the cache."""
+        for other, (_, table) in reversed(self._entries.items()):
+            if (other[0], other[2], other[3]) != (key[0], key[2], key[3]) or table.values is None:
+                continue
+            other_alpha = table.constraint.alpha
+            if other_alpha.shape == alpha.shape:
+                gap = np.abs(other_alpha - alpha)
+                if np.count_nonzero(gap) == 1 and gap.max() <= NEAR_ALPHA:
+                    self._entries[other] = self._entries.pop(other)
+                    return table
+        return None
 
 
 _VECTOR_FIELDS = [(name, 7 if name in ("q", "dq", "ddq") else 2) for name in Posture._fields[1:10]]

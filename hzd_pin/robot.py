@@ -194,6 +194,26 @@ class Multibody:
         """h(q, v) = C(q, v) v + g(q), (nv,), by RNEA with zero acceleration."""
         return pin.nonLinearEffects(self.model, self._data, np.asarray(q, float), np.asarray(v, float)).copy()
 
+    def dynamics_at(self, Q, V, foot: str | None = None):
+        """``(M (N, nv, nv), h (N, nv), J (N, 2, nv) or None)`` at the states ``Q``, ``V`` (N, nq),
+        (N, nv): :meth:`mass_matrix`, :meth:`nonlinear_effects` and, with ``foot``,
+        :meth:`foot_jacobian` of each, one Pinocchio pass per state with the per-call overhead of
+        the scalar methods (copies, the foot's look-up) paid once; the same numbers."""
+        model, data = self.model, self._data
+        Q, V = np.asarray(Q, dtype=float), np.asarray(V, dtype=float)
+        M = np.empty((len(Q), self.nv, self.nv))
+        h = np.empty((len(Q), self.nv))
+        J = None if foot is None else np.empty((len(Q), 2, self.nv))
+        fid = None if foot is None else self._foot_id(foot)
+        for k, (q, v) in enumerate(zip(Q, V)):
+            M[k] = pin.crba(model, data, q)
+            h[k] = pin.nonLinearEffects(model, data, q, v)
+            if fid is not None:
+                J[k] = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)[IN_PLANE]
+        lower = self._lower
+        M[:, lower[0], lower[1]] = M[:, lower[1], lower[0]]  # CRBA fills the upper triangle
+        return M, h, J
+
     def gravity(self, q) -> np.ndarray:
         """g(q) = dV/dq, (nv,)."""
         return pin.computeGeneralizedGravity(self.model, self._data, np.asarray(q, float)).copy()
@@ -466,6 +486,17 @@ class FiveLinkRobot(Multibody):
         the CoM in ``data.com[0]``)."""
         J = pin.jacobianCenterOfMass(self.model, self._data, np.asarray(q, float), False)[IN_PLANE].copy()
         return self._data.com[0][IN_PLANE].copy(), J
+
+    def com_and_jacobian_at(self, Q):
+        """:meth:`com_and_jacobian` at the configurations ``Q`` (N, nq): ``(r_CM (N, 2), (N, 2, nv))``."""
+        model, data = self.model, self._data
+        Q = np.asarray(Q, dtype=float)
+        com, J = np.empty((len(Q), 2)), np.empty((len(Q), 2, self.nv))
+        stored = data.com[0]  # a view of the Data's storage, which Pinocchio overwrites in place
+        for k, q in enumerate(Q):
+            J[k] = pin.jacobianCenterOfMass(model, data, q, False)[IN_PLANE]
+            com[k] = stored[IN_PLANE]
+        return com, J
 
     def centroidal_map(self, q) -> np.ndarray:
         """Rows x, z of the linear and y of the angular part of the centroidal momentum

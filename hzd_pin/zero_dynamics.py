@@ -163,10 +163,10 @@ class _Phase:
         Q[:, 2] = theta
         V = np.asarray(DQ_s, dtype=float) * (np.asarray(xd, dtype=float) / self.constraint.span)[:, None]
         V[:, 2] = theta_dot
-        for q, v, x_k, z_k, xd_k, zd_k in zip(Q, V, x, zc, xd, zd):  # rows of Q, V: views
-            com, com_jacobian = self.robot.com_and_jacobian(q)
-            rate = com_jacobian @ v  # v[:2] is still 0: the CoM rate of the joints and the pitch
-            q[0], q[1], v[0], v[1] = x_k - com[0], z_k - com[1], xd_k - rate[0], zd_k - rate[1]
+        com, com_jacobian = self.robot.com_and_jacobian_at(Q)
+        rate = np.einsum("nij,nj->ni", com_jacobian, V)  # V[:, :2] is still 0: the CoM rate of the joints and the pitch
+        Q[:, 0], Q[:, 1] = np.asarray(x, dtype=float) - com[:, 0], np.asarray(zc, dtype=float) - com[:, 1]
+        V[:, 0], V[:, 1] = np.asarray(xd, dtype=float) - rate[:, 0], np.asarray(zd, dtype=float) - rate[:, 1]
         return Q, V
 
     def _full_order(self, q, v, dq_s, ddq_s, xd, xdd, force) -> FullState:
@@ -187,13 +187,8 @@ class _Phase:
         span = self.constraint.span
         s_dot, s_ddot = np.asarray(xd, dtype=float) / span, np.asarray(xdd, dtype=float) / span
         A = DDQ_s * (s_dot**2)[:, None] + DQ_s * s_ddot[:, None]  # joints imposed; root rows solved below
-        M = np.empty((len(Q), robot.nv, robot.nv))
-        gen = np.empty((len(Q), robot.nv))
-        for k, (q, v) in enumerate(zip(Q, V)):
-            M[k] = robot.mass_matrix(q)
-            gen[k] = -robot.nonlinear_effects(q, v)
-            if forces is not None:
-                gen[k] += robot.foot_jacobian(q, self.stance_foot).T @ forces[k]
+        M, h, J = robot.dynamics_at(Q, V, None if forces is None else self.stance_foot)
+        gen = -h if forces is None else np.einsum("nji,nj->ni", J, forces) - h
         # the unactuated root rows (A's root columns were 0)
         A[:, :3] = _solve3(M[:, :3, :3], gen[:, :3] - np.einsum("nij,nj->ni", M[:, :3], A))
         tau = self._sign * (np.einsum("nij,nj->ni", M[:, self._index], A) - gen[:, self._index])
@@ -571,16 +566,26 @@ def _lobatto(lo: float, hi: float, degree: int) -> np.ndarray:
     return 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.cos(np.pi * np.arange(degree + 1) / degree)
 
 
-def _interpolant(values, lo: float, hi: float, degree: int):
-    """The Chebyshev interpolant of ``values`` at the Lobatto points ``_lobatto(lo, hi, degree)``, or
-    None when its last ARC_TAIL coefficients are not below ARC_TOL of the largest (not resolved)."""
-    from numpy.polynomial import Chebyshev
-
+def _interpolant(values, degree: int):
+    """The Chebyshev coefficients of the interpolant of ``values`` (degree + 1, ...) at the Lobatto
+    points of an interval (``_lobatto``), or None when its last ARC_TAIL coefficients are not below
+    ARC_TOL of the largest (not resolved)."""
     if not np.all(np.isfinite(values)):
         return None
-    f = Chebyshev(_lobatto_transform(degree) @ values, domain=[lo, hi])
-    c = np.abs(f.coef)
-    return f if c[-ARC_TAIL:].max() <= ARC_TOL * max(c.max(), 1e-300) else None
+    coef = _lobatto_transform(degree) @ values
+    c = np.abs(coef)
+    return coef if c[-ARC_TAIL:].max() <= ARC_TOL * max(c.max(), 1e-300) else None
+
+
+@functools.lru_cache(maxsize=8)
+def _integration_matrix(size: int) -> np.ndarray:
+    """(size + 1, size): Chebyshev coefficients to those of the antiderivative (in u) that vanishes
+    at u = -1 -- numpy's ``chebint(c, lbnd=-1)`` as one matrix (it is linear in c)."""
+    from numpy.polynomial import chebyshev
+
+    S = chebyshev.chebint(np.eye(size), lbnd=-1.0, axis=0)
+    S.flags.writeable = False
+    return S
 
 
 class FlightArc:
@@ -598,18 +603,27 @@ class FlightArc:
     from the same formula (:meth:`Flight.jacobian` integrated, without an integrator).
     Callable like ``solve_ivp``'s dense output: ``arc(t)`` is (6,) or (6, N)."""
 
-    def __init__(self, z0, duration: float, constraint: VirtualConstraint, A, B, a, b):
+    def __init__(self, z0, duration: float, constraint: VirtualConstraint, lo: float, hi: float, coefficients):
         self.z0, self.duration = np.asarray(z0, dtype=float), float(duration)
         self._constraint = constraint  # its phase() is s(x)
-        self._A, self._B, self._a, self._b = A, B, a, b  # A, B vanish at s_0
+        half = 0.5 * (hi - lo)
+        self._center, self._half = lo + half, half
+        values = np.asarray(coefficients, dtype=float)  # a, b in u on [lo, hi] = [s_0, s_T]
+        integrals = half * (values @ _integration_matrix(values.shape[1]).T)  # A, B: zero at s_0
+        self._coefficients = np.vstack([np.pad(values, ((0, 0), (0, 1))), integrals])  # a, b, A, B
         self.y_end = self(self.duration)
+
+    def _rows(self, s, rows=slice(None)) -> np.ndarray:
+        """``(a, b, A, B)[rows]`` at the phases ``s`` (N,), (len(rows), N)."""
+        u = (np.asarray(s, dtype=float) - self._center) / self._half
+        return self._coefficients[rows] @ _chebyshev_basis(np.atleast_1d(u), self._coefficients.shape[1]).T
 
     def __call__(self, t):
         x0, z0, theta0, xd, zd, sigma = self.z0
         t = np.asarray(t, dtype=float)
         x = x0 + xd * t
-        s = self._constraint.phase(x)
-        theta = theta0 + sigma * self._constraint.span / xd * self._A(s) - self._B(s)
+        A, B = self._rows(self._constraint.phase(x), slice(2, 4)).reshape((2,) + t.shape)
+        theta = theta0 + sigma * self._constraint.span / xd * A - B
         return np.array([x, z0 + zd * t - 0.5 * GRAVITY * t**2, theta,
                          np.full_like(t, xd), zd - GRAVITY * t, np.full_like(t, sigma)])
 
@@ -618,10 +632,8 @@ class FlightArc:
         """dz(T)/dz_0, (6, 6)."""
         x0, _, _, xd, _, sigma = self.z0
         T, span = self.duration, self._constraint.span
-        s0, sT = self._constraint.phase(x0), self._constraint.phase(x0 + xd * T)
+        (a0, aT), (b0, bT), (_, A_T), _ = self._rows([self._constraint.phase(x0), self._constraint.phase(x0 + xd * T)])
         k = sigma * span / xd
-        a0, aT, bT, b0 = self._a(s0), self._a(sT), self._b(sT), self._b(s0)
-        A_T = self._A(sT)
         Phi = np.eye(6)
         Phi[0, 3] = Phi[1, 4] = T
         Phi[2, 0] = (k * (aT - a0) - (bT - b0)) / span
@@ -668,11 +680,11 @@ class Flight(_Phase):
             return None
         s = _lobatto(s0, sT, ARC_DEGREE)
         inertia, beta = self.posture.terms_at(s, PITCH_TERMS)
-        a = _interpolant(1.0 / inertia, s0, sT, ARC_DEGREE)
-        b = _interpolant(beta / inertia, s0, sT, ARC_DEGREE)
+        a = _interpolant(1.0 / inertia, ARC_DEGREE)
+        b = _interpolant(beta / inertia, ARC_DEGREE)
         if a is None or b is None:
             return None
-        return FlightArc(z0, duration, vc, a.integ(lbnd=s0), b.integ(lbnd=s0), a, b)
+        return FlightArc(z0, duration, vc, s0, sT, np.array([a, b]))
 
     def com_height(self, z) -> float:
         return float(z[1])
@@ -821,14 +833,12 @@ class PinnedArc:
     ``g = kappa / L`` and ``g_3 = kappa / L^3`` in ``u = (2 xi - xi_0 - xi_hi) / (xi_hi - xi_0)``."""
 
     def __init__(self, z0, duration: float, lo: float, hi: float, coefficients, sign: float):
-        from numpy.polynomial import chebyshev
-
         self.z0, self.duration = np.asarray(z0, dtype=float), float(duration)
         self._lo, self._hi, self._sign = lo, hi, sign
         half = 0.5 * (hi - lo)
         self._center, self._half = lo + half, half
         values = np.asarray(coefficients, dtype=float)
-        integrals = chebyshev.chebint(values.T, lbnd=-1.0, scl=half).T  # W, tau, I_3: zero at xi_0
+        integrals = half * (values @ _integration_matrix(values.shape[1]).T)  # W, tau, I_3: zero at xi_0
         # rows w, g | W, tau, I_3, on one basis (the integrals have one more coefficient)
         self._coefficients = np.vstack([np.pad(values[:2], ((0, 0), (0, 1))), integrals])
         self._nodes_xi = lo + half * (1.0 + np.cos(np.pi * np.arange(values.shape[1])[::-1] / (values.shape[1] - 1)))
@@ -848,13 +858,15 @@ class PinnedArc:
 
     def xi_at(self, t) -> np.ndarray:
         """``tau^-1(t)`` at the times ``t`` (N,): Newton (tau' = g = kappa / L > 0) from the piecewise-linear
-        inverse through the Lobatto points."""
+        inverse through the Lobatto points (3 steps on the bundled stance: its error is ~1e-5 of the interval)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         lo, hi = self._lo, self._hi
         xi = np.interp(t, self._nodes_tau, self._nodes_xi)
         tiny = 4.0 * np.finfo(float).eps * max(abs(lo), abs(hi))
+        rows = self._coefficients[[1, 3]]  # g, tau
+        size = self._coefficients.shape[1]
         for _ in range(PINNED_NEWTON):
-            _, g, _, tau, _ = self._rows(xi)
+            g, tau = rows @ _chebyshev_basis((xi - self._center) / self._half, size).T
             step = (tau - t) / g
             xi = np.clip(xi - step, lo, hi)
             if np.all(np.abs(step) <= tiny):
@@ -863,7 +875,8 @@ class PinnedArc:
 
     def __call__(self, t):
         xi = self.xi_at(t)
-        L = self._sign * np.sqrt(self.z0[1] ** 2 + 2.0 * self._rows(xi)[2])
+        W = self._coefficients[2] @ _chebyshev_basis((xi - self._center) / self._half, self._coefficients.shape[1]).T
+        L = self._sign * np.sqrt(self.z0[1] ** 2 + 2.0 * W)
         out = np.array([xi, L])
         return out[:, 0] if np.ndim(t) == 0 else out
 
@@ -958,8 +971,6 @@ class RigidStance(_Phase):
     def _arc_on(self, z0, duration: float, lo: float, hi: float) -> PinnedArc | None:
         """:meth:`arc` on the interval ``[lo, hi]`` of xi (its ``reaches`` says whether T is inside)."""
         vc, m, L0 = self.constraint, self.mass, float(z0[1])
-        from numpy.polynomial import chebyshev
-
         if not self.posture.covers(vc.phase(lo), vc.phase(hi)):
             return None
         sign = math.copysign(1.0, L0)
@@ -973,7 +984,7 @@ class RigidStance(_Phase):
             except ValueError:  # beyond the leg's reach somewhere on the interval
                 return None
             w = transform @ (m * GRAVITY * xi * kappa)
-            V = L0 * L0 + 2.0 * (_chebyshev_basis(u, degree + 2) @ chebyshev.chebint(w, lbnd=-1.0, scl=half))  # L^2
+            V = L0 * L0 + 2.0 * half * (_chebyshev_basis(u, degree + 2) @ (_integration_matrix(degree + 1) @ w))  # L^2
             if not (np.all(np.isfinite(V)) and np.all(V > 0.0) and np.all(sign * kappa > 0.0)):
                 return None
             L = sign * np.sqrt(V)

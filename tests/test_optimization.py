@@ -35,7 +35,11 @@ def test_cold_start_is_a_complete_evaluation(problem):
 
 def test_block_jacobian_equals_full_finite_differences(problem):
     """The shooting structure is exploited correctly: re-integrating only the affected
-    segment gives the same columns as re-evaluating everything."""
+    segment gives the same columns as re-evaluating everything (with the column's posture
+    tables: made from the base point's, ``PostureCache.finite_differences``; at the peat cold
+    start a rounding-level change of a table moves a column by up to ~1e-3 of its size --
+    measured: a step of 1e-13 in the variable -- which is the differences' noise, not the
+    structure this test checks)."""
     prob, x0 = problem
     # the columns integrated one by one (each as evaluate() integrates it; the batched SSP columns
     # are checked against reference columns in test_batched_ssp_columns_are_as_accurate_as_one_by_one)
@@ -46,7 +50,9 @@ def test_block_jacobian_equals_full_finite_differences(problem):
         h = FD_RELATIVE_STEP * max(abs(x0[i]), prob.x_scale[i])
         xp = x0.copy()
         xp[i] += h
-        full, base = prob.evaluate(xp), prob.evaluate(x0)
+        with prob._postures.finite_differences():
+            full = prob.evaluate(xp)
+        base = prob.evaluate(x0)
         np.testing.assert_allclose(Je[:, i], (full["eq"] - base["eq"]) / h, rtol=1e-6, atol=1e-6 * np.abs(Je[:, i]).max() + 1e-9)
         np.testing.assert_allclose(Ji[:, i], (full["ineq"] - base["ineq"]) / h, rtol=1e-6, atol=1e-6 * np.abs(Ji[:, i]).max() + 1e-9)
         assert g[i] == pytest.approx((full["cot"] - base["cot"]) / h, rel=1e-6, abs=1e-9)

@@ -278,6 +278,24 @@ def test_com_jacobian_matches_finite_differences(robot):
     assert_jacobian(robot.com, q, robot.com_jacobian(q))
 
 
+def test_batched_dynamics_are_the_scalar_methods(robot):
+    """dynamics_at / com_and_jacobian_at at many states equal the one-state methods (which the
+    Lagrangian and finite-difference tests above check); a state between two others sees no
+    left-over of the previous pass (the CoM is read through a view of Pinocchio's storage)."""
+    rng = np.random.default_rng(15)
+    Q, V = map(np.array, zip(*(random_state(rng) for _ in range(4))))
+    M, h, J = robot.dynamics_at(Q, V, "foot2")
+    com, Jc = robot.com_and_jacobian_at(Q)
+    for k, (q, v) in enumerate(zip(Q, V)):
+        np.testing.assert_array_equal(M[k], robot.mass_matrix(q))
+        np.testing.assert_array_equal(h[k], robot.nonlinear_effects(q, v))
+        np.testing.assert_array_equal(J[k], robot.foot_jacobian(q, "foot2"))
+        c, jc = robot.com_and_jacobian(q)
+        np.testing.assert_array_equal(com[k], c)
+        np.testing.assert_array_equal(Jc[k], jc)
+    assert robot.dynamics_at(Q, V)[2] is None
+
+
 def test_actuation_matrix_places_torques_on_the_right_joints(robot):
     B = robot.actuation_matrix(stance=2)
     names = robot.actuated_joint_names(2)

@@ -103,6 +103,50 @@ def test_posture_table_is_exact_to_round_off(robot, guess):
         np.testing.assert_array_equal(_flatten(table(2.0)), _flatten(exact(2.0)))  # outside: the exact map
 
 
+@pytest.mark.parametrize("which", ["ssp", "flight"])
+def test_posture_table_near_another_equals_a_fresh_one(robot, guess, which):
+    """A table made from a nearby one (``near``: base + the difference's interpolant on fewer
+    Lobatto points) has the coefficients of one made afresh to the tables' own accuracy, for every
+    finite-difference step of the optimizer; the cache finds the base for such a step (one
+    coefficient moved; not for a larger change, nor for two coefficients moved, nor outside its
+    ``finite_differences()``) and keeps it as the most recently used entry."""
+    from hzd_pin.optimization import FD_RELATIVE_STEP
+    from hzd_pin.posture import NEAR_ALPHA, TABLE_FLOOR, TABLE_TOL, PostureCache
+
+    alpha, xi = (guess.alpha_ssp, guess.xi_ssp) if which == "ssp" else (guess.alpha_flight, guess.xi_flight)
+    base = PostureTable(PostureMap(robot, VirtualConstraint(alpha, *xi)))
+    scale = np.maximum(np.abs(base._coeffs).max(axis=1), TABLE_FLOOR)
+    samples = {}
+    for j, k in [(0, 0), (1, 3), (2, 6), (3, 2)]:
+        perturbed = np.array(alpha, dtype=float)
+        perturbed[j, k] += FD_RELATIVE_STEP * max(abs(perturbed[j, k]), 0.1)
+        exact = PostureMap(robot, VirtualConstraint(perturbed, *xi))
+        fresh, near = PostureTable(exact), PostureTable(exact, near=base)
+        assert near.nodes == fresh.nodes == base.nodes and near.converged
+        np.testing.assert_array_less(np.abs(near._coeffs - fresh._coeffs).max(axis=1), 10 * TABLE_TOL * scale)
+        samples[(j, k)] = near.samples
+        assert (near.values is None) == (near.samples < base.nodes)  # a difference table is no base
+    assert max(samples.values()) <= base.nodes  # never more Pinocchio passes than a fresh table
+    fewest = min(samples, key=samples.get)
+    assert samples[fewest] < base.nodes  # measured: 25 of 49 for some columns at the cold start
+    cache = PostureCache(size=3)
+    cached_base = cache.get(robot, VirtualConstraint(alpha, *xi), 1, True)[1]
+    far = cache.get(robot, VirtualConstraint(np.array(alpha, dtype=float) + 0.1, *xi), 1, True)[1]
+    assert far.values is not None  # 0.1 rad away: made afresh
+    step = np.array(alpha, dtype=float)
+    step[fewest] += FD_RELATIVE_STEP * max(abs(step[fewest]), 0.1)
+    assert cache.get(robot, VirtualConstraint(step, *xi), 1, True)[1].values is not None  # outside: afresh
+    cache._entries.popitem()
+    with cache.finite_differences():
+        table = cache.get(robot, VirtualConstraint(step, *xi), 1, True)[1]
+        tables = [entry[1] for entry in cache._entries.values()]
+        assert tables == [far, cached_base, table]  # the base counted as used, the new table last
+        assert table.samples == samples[fewest] and table.values is None
+        np.testing.assert_allclose(table(0.4).q, PostureMap(robot, VirtualConstraint(step, *xi))(0.4).q, atol=1e-12)
+        step[(fewest[0] + 1) % 4, 1] += 0.5 * NEAR_ALPHA  # a second coefficient moved: made afresh
+        assert cache.get(robot, VirtualConstraint(step, *xi), 1, True)[1].values is not None
+
+
 # ------------------------------------------------------ compliant single support
 def test_posture_cache_shares_tables_by_alpha_not_by_xi(robot, guess):
     """The cache keys on what a posture depends on (alpha, stance): a runner with another phase
