@@ -306,6 +306,7 @@ class GaitProblem:
         self.mass = robot.mass
         self._cache: dict = {}
         self._postures = PostureCache()  # the base phases' tables survive a Jacobian sweep
+        self._last_impact = (None, None)  # (key, value) of _impact
         self.evaluations = 0
         # h_Lambda's last computed Jacobian row, and how many Jacobians reused it (FLOQUET_LAZY_MARGIN)
         self._floquet_row: np.ndarray | None = None
@@ -724,14 +725,25 @@ class GaitProblem:
             touchdown = run.ssp.contact(z_s0).deformation[3]  # penetration rate at touchdown
             extra = [(touchdown - MIN_TOUCHDOWN_SPEED) / 0.1]
         else:
-            fs = run.flight.full_state(z_f_end)
-            v_plus, impulse = inelastic_impact(self.robot, fs.q, fs.v, run.flight.swing_foot)
-            _, qdot = self.robot.to_paper(fs.q, v_plus, stance=2)  # the landing leg is the new stance leg
+            qdot, impulse = self._impact(run, z_f_end)
             res.append((dqs0 * qdot[0] - qdot[3:]) / 0.1)
             mu_n = self.ground.mu * impulse[1]
             extra = [impulse[1] / (self.mass * 0.1), (mu_n - impulse[0]) / (self.mass * 0.1),
                      (mu_n + impulse[0]) / (self.mass * 0.1)]
         return np.concatenate(res), np.array(extra)
+
+    def _impact(self, run: HybridRunner, z_f_end):
+        """``(qdot+ in paper coordinates, impulse)`` of the rigid landing impact at the flight's end
+        state.  It depends on the flight alone: the last one is kept, so that a Jacobian's SSP columns
+        (the base's flight segment) reuse the base's."""
+        vc = run.vc_flight
+        key = (vc.alpha.tobytes(), vc.xi_start, vc.xi_end, np.asarray(z_f_end, dtype=float).tobytes())
+        if self._last_impact[0] != key:
+            fs = run.flight.full_state(z_f_end)
+            v_plus, impulse = inelastic_impact(self.robot, fs.q, fs.v, run.flight.swing_foot)
+            _, qdot = self.robot.to_paper(fs.q, v_plus, stance=2)  # the landing leg is the new stance leg
+            self._last_impact = (key, (qdot, impulse))
+        return self._last_impact[1]
 
     def _x_and_rate(self, run: HybridRunner, z_s):
         if self.kind == "compliant":

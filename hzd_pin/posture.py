@@ -25,6 +25,7 @@ positive pitch turns +z towards +x; ``dR/dtheta = R(theta) @ OMEGA``.
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -154,6 +155,18 @@ TABLE_TAIL = 3  # trailing coefficients inspected for convergence
 TABLE_FLOOR = 1e-9  # absolute scale floor: fields that vanish identically (root rows of q)
 
 
+@functools.lru_cache(maxsize=8)
+def _dct_terms(n: int):
+    """The DCT-I's end weights (n + 1,) and ``T_k(u_j) = cos(pi j k / n)`` (n + 1, n + 1, symmetric)
+    of the Lobatto grid of n (:meth:`PostureTable._fit`; made once per grid)."""
+    weights = np.ones(n + 1)
+    weights[[0, -1]] = 0.5
+    j = np.arange(n + 1)
+    T = np.cos(np.pi * np.outer(j, j) / n)
+    weights.flags.writeable = T.flags.writeable = False
+    return weights, T
+
+
 class PostureTable:
     """A :class:`PostureMap` replaced by Chebyshev interpolants on a phase interval.
 
@@ -248,10 +261,7 @@ class PostureTable:
     def _fit(rows, tol: float):
         """Chebyshev coefficients of the values ``rows`` at the n + 1 Lobatto points (a DCT-I)."""
         n = rows.shape[0] - 1
-        weights = np.ones(n + 1)
-        weights[[0, -1]] = 0.5
-        j = np.arange(n + 1)
-        T = np.cos(np.pi * np.outer(j, j) / n)  # T_k(u_j), symmetric
+        weights, T = _dct_terms(n)
         coeffs = (2.0 / n) * ((rows * weights[:, None]).T @ T)
         coeffs[:, [0, -1]] *= 0.5
         scale = np.maximum(np.abs(coeffs).max(axis=1), TABLE_FLOOR)
