@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -290,7 +291,7 @@ class PostureTable:
         block = self._blocks.get(key)
         if block is None:
             block = self._blocks[key] = self._coeffs[rows]
-        return (block @ np.cos(self._k * np.arccos(u))).tolist()
+        return (block @ np.cos(self._k * math.acos(u))).tolist()
 
     def terms_at(self, s, rows) -> np.ndarray:
         """Selected fields at many phases ``s`` (N,) in one matrix product, (len(rows), N)."""

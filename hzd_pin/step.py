@@ -375,7 +375,10 @@ class HybridRunner:
 
             def rhs(t, y):
                 f, J = linearization(y[:n])
-                return np.concatenate([f, (J @ y[n:].reshape(n, n)).ravel()])
+                out = np.empty(n + n * n)
+                out[:n] = f
+                np.matmul(J, y[n:].reshape(n, n), out=out[n:].reshape(n, n))  # Phi' = (df/dz) Phi
+                return out
 
             def jac(t, y):
                 J = phase.jacobian(t, y[:n])
