@@ -355,16 +355,19 @@ class PostureCache:
         whose Bezier coefficients differ from ``alpha`` in exactly one entry, by at most NEAR_ALPHA
         (rad): the base of a finite-difference column's table (:class:`PostureTable`'s ``near``).
         The base counts as used (moved last), so that a Jacobian's columns keep it in the cache."""
-        for other, (_, table) in reversed(self._entries.items()):
+        def is_base(other, table) -> bool:
             if (other[0], other[2], other[3]) != (key[0], key[2], key[3]) or table.values is None:
-                continue
-            other_alpha = table.constraint.alpha
-            if other_alpha.shape == alpha.shape:
-                gap = np.abs(other_alpha - alpha)
-                if np.count_nonzero(gap) == 1 and gap.max() <= NEAR_ALPHA:
-                    self._entries[other] = self._entries.pop(other)
-                    return table
-        return None
+                return False
+            if table.constraint.alpha.shape != alpha.shape:
+                return False
+            gap = np.abs(table.constraint.alpha - alpha)
+            return np.count_nonzero(gap) == 1 and gap.max() <= NEAR_ALPHA
+
+        found = next((other for other, (_, table) in reversed(self._entries.items()) if is_base(other, table)), None)
+        if found is None:
+            return None
+        self._entries[found] = self._entries.pop(found)
+        return self._entries[found][1]
 
 
 _VECTOR_FIELDS = [(name, 7 if name in ("q", "dq", "ddq") else 2) for name in Posture._fields[1:10]]

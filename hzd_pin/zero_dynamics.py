@@ -601,7 +601,9 @@ class FlightArc:
     with ``A, B`` antiderivatives of ``a, b`` (Chebyshev interpolants on the arc's phase
     interval, integrated exactly).  The fundamental matrix ``Phi = dz(T)/dz_0`` is differentiated
     from the same formula (:meth:`Flight.jacobian` integrated, without an integrator).
-    Callable like ``solve_ivp``'s dense output: ``arc(t)`` is (6,) or (6, N)."""
+    Callable like ``solve_ivp``'s dense output on ``[0, duration]`` (beyond it the phase is held
+    at the interval's ends, no extrapolation): ``arc(t)`` is (6,) or (6, N).  ``coefficients``
+    (2, degree + 1): the Chebyshev coefficients of ``a`` and ``b`` on ``[lo, hi] = [s_0, s_T]``."""
 
     def __init__(self, z0, duration: float, constraint: VirtualConstraint, lo: float, hi: float, coefficients):
         self.z0, self.duration = np.asarray(z0, dtype=float), float(duration)
