@@ -245,8 +245,8 @@ class PostureTable:
             return rows, m  # not a doubling of the first grid: the points are not nested
         scale = np.maximum(np.abs(near._coeffs).max(axis=1), TABLE_FLOOR)
         while m < n:
-            coeffs, _ = self._fit(rows - near.values[::n // m], tol)
-            if np.all(np.abs(coeffs[:, -TABLE_TAIL:]).max(axis=1) <= tol * scale):
+            coeffs, converged = self._fit(rows - near.values[::n // m], tol, scale)
+            if converged:
                 total = near._coeffs.copy()
                 total[:, :m + 1] += coeffs
                 self._set(total, near.converged, m + 1, None)
@@ -259,13 +259,16 @@ class PostureTable:
         return self.exact.flat_at(self._center + self._half * np.cos(np.pi * np.asarray(j) / n))
 
     @staticmethod
-    def _fit(rows, tol: float):
-        """Chebyshev coefficients of the values ``rows`` at the n + 1 Lobatto points (a DCT-I)."""
+    def _fit(rows, tol: float, scale=None):
+        """Chebyshev coefficients of the values ``rows`` at the n + 1 Lobatto points (a DCT-I), and
+        whether their trailing ones are below ``tol`` times ``scale`` (per field; default: their own
+        largest, at least TABLE_FLOOR)."""
         n = rows.shape[0] - 1
         weights, T = _dct_terms(n)
         coeffs = (2.0 / n) * ((rows * weights[:, None]).T @ T)
         coeffs[:, [0, -1]] *= 0.5
-        scale = np.maximum(np.abs(coeffs).max(axis=1), TABLE_FLOOR)
+        if scale is None:
+            scale = np.maximum(np.abs(coeffs).max(axis=1), TABLE_FLOOR)
         tail = np.abs(coeffs[:, -TABLE_TAIL:]).max(axis=1)
         return coeffs, bool(np.all(tail <= tol * scale))
 

@@ -482,13 +482,13 @@ class FiveLinkRobot(Multibody):
         return pin.jacobianCenterOfMass(self.model, self._data, np.asarray(q, float), False)[IN_PLANE].copy()
 
     def com_and_jacobian(self, q):
-        """``(r_CM (2,), d r_CM / dq (2, 7))`` from one Pinocchio pass (jacobianCenterOfMass leaves
-        the CoM in ``data.com[0]``)."""
-        J = pin.jacobianCenterOfMass(self.model, self._data, np.asarray(q, float), False)[IN_PLANE].copy()
-        return self._data.com[0][IN_PLANE].copy(), J
+        """``(r_CM (2,), d r_CM / dq (2, 7))``: :meth:`com_and_jacobian_at` of one configuration."""
+        com, J = self.com_and_jacobian_at(np.asarray(q, float)[None])
+        return com[0], J[0]
 
     def com_and_jacobian_at(self, Q):
-        """:meth:`com_and_jacobian` at the configurations ``Q`` (N, nq): ``(r_CM (N, 2), (N, 2, nv))``."""
+        """``(r_CM (N, 2), d r_CM / dq (N, 2, nv))`` at the configurations ``Q`` (N, nq), one Pinocchio
+        pass each (jacobianCenterOfMass leaves the CoM in ``data.com[0]``)."""
         model, data = self.model, self._data
         Q = np.asarray(Q, dtype=float)
         com, J = np.empty((len(Q), 2)), np.empty((len(Q), 2, self.nv))

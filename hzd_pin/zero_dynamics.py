@@ -610,15 +610,12 @@ class FlightArc:
         self._constraint = constraint  # its phase() is s(x)
         half = 0.5 * (hi - lo)
         self._center, self._half = lo + half, half
-        values = np.asarray(coefficients, dtype=float)  # a, b in u on [lo, hi] = [s_0, s_T]
-        integrals = half * (values @ _integration_matrix(values.shape[1]).T)  # A, B: zero at s_0
-        self._coefficients = np.vstack([np.pad(values, ((0, 0), (0, 1))), integrals])  # a, b, A, B
+        self._coefficients = _with_antiderivatives(coefficients, 2, half)  # a, b, A, B (zero at s_0)
         self.y_end = self(self.duration)
 
     def _rows(self, s, rows=slice(None)) -> np.ndarray:
         """``(a, b, A, B)[rows]`` at the phases ``s`` (N,), (len(rows), N)."""
-        u = (np.asarray(s, dtype=float) - self._center) / self._half
-        return self._coefficients[rows] @ _chebyshev_basis(np.atleast_1d(u), self._coefficients.shape[1]).T
+        return _rows_at(self._coefficients, self._center, self._half, s, rows)
 
     def __call__(self, t):
         x0, z0, theta0, xd, zd, sigma = self.z0
@@ -814,6 +811,23 @@ def _chebyshev_basis(u, size: int) -> np.ndarray:
     return np.cos(np.outer(np.arccos(np.clip(u, -1.0, 1.0)), np.arange(size)))
 
 
+def _with_antiderivatives(values, kept: int, half: float) -> np.ndarray:
+    """The arcs' coefficient rows on one basis: the first ``kept`` of the Chebyshev series ``values``
+    (rows, degree + 1) in u on an interval of half-width ``half``, then the antiderivatives of all of
+    them in the interval's variable, vanishing at its start (one coefficient more: the kept rows are
+    padded with a zero)."""
+    values = np.asarray(values, dtype=float)
+    integrals = half * (values @ _integration_matrix(values.shape[1]).T)
+    return np.vstack([np.pad(values[:kept], ((0, 0), (0, 1))), integrals])
+
+
+def _rows_at(coefficients, center: float, half: float, x, rows=slice(None)) -> np.ndarray:
+    """The series ``coefficients[rows]`` (in u = (x - center) / half, clipped to [-1, 1]) at the
+    points ``x`` (N,): (len(rows), N), or (N,) for one row index."""
+    u = (np.asarray(x, dtype=float) - center) / half
+    return coefficients[rows] @ _chebyshev_basis(np.atleast_1d(u), coefficients.shape[1]).T
+
+
 class PinnedArc:
     """The rigid-ground stance zero dynamics (:class:`RigidStance`) solved by quadrature over
     ``[0, duration]`` -- no integrator.
@@ -839,19 +853,16 @@ class PinnedArc:
         self._lo, self._hi, self._sign = lo, hi, sign
         half = 0.5 * (hi - lo)
         self._center, self._half = lo + half, half
-        values = np.asarray(coefficients, dtype=float)
-        integrals = half * (values @ _integration_matrix(values.shape[1]).T)  # W, tau, I_3: zero at xi_0
-        # rows w, g | W, tau, I_3, on one basis (the integrals have one more coefficient)
-        self._coefficients = np.vstack([np.pad(values[:2], ((0, 0), (0, 1))), integrals])
-        self._nodes_xi = lo + half * (1.0 + np.cos(np.pi * np.arange(values.shape[1])[::-1] / (values.shape[1] - 1)))
+        size = np.shape(coefficients)[1]
+        self._coefficients = _with_antiderivatives(coefficients, 2, half)  # w, g | W, tau, I_3 (zero at xi_0)
+        self._nodes_xi = lo + half * (1.0 + np.cos(np.pi * np.arange(size)[::-1] / (size - 1)))
         self._nodes_tau = self._rows(self._nodes_xi)[3]  # tau at the Lobatto points, increasing: the Newton start
         self.reaches = bool(self._nodes_tau[-1] >= self.duration)  # else the interval ends before T
         self.y_end = self(self.duration) if self.reaches else None
 
-    def _rows(self, xi) -> np.ndarray:
-        """``(w, g, W, tau, I_3)`` at ``xi`` (N,), (5, N)."""
-        return self._coefficients @ _chebyshev_basis((np.asarray(xi, dtype=float) - self._center) / self._half,
-                                                     self._coefficients.shape[1]).T
+    def _rows(self, xi, rows=slice(None)) -> np.ndarray:
+        """``(w, g, W, tau, I_3)[rows]`` at ``xi`` (N,), (len(rows), N)."""
+        return _rows_at(self._coefficients, self._center, self._half, xi, rows)
 
     def missing_reach(self) -> float:
         """The distance in xi still to go at the interval's end, to first order: (T - tau(xi_hi)) xidot(xi_hi)."""
@@ -865,10 +876,8 @@ class PinnedArc:
         lo, hi = self._lo, self._hi
         xi = np.interp(t, self._nodes_tau, self._nodes_xi)
         tiny = 4.0 * np.finfo(float).eps * max(abs(lo), abs(hi))
-        rows = self._coefficients[[1, 3]]  # g, tau
-        size = self._coefficients.shape[1]
         for _ in range(PINNED_NEWTON):
-            g, tau = rows @ _chebyshev_basis((xi - self._center) / self._half, size).T
+            g, tau = self._rows(xi, [1, 3])
             step = (tau - t) / g
             xi = np.clip(xi - step, lo, hi)
             if np.all(np.abs(step) <= tiny):
@@ -877,8 +886,7 @@ class PinnedArc:
 
     def __call__(self, t):
         xi = self.xi_at(t)
-        W = self._coefficients[2] @ _chebyshev_basis((xi - self._center) / self._half, self._coefficients.shape[1]).T
-        L = self._sign * np.sqrt(self.z0[1] ** 2 + 2.0 * W)
+        L = self._sign * np.sqrt(self.z0[1] ** 2 + 2.0 * self._rows(xi, 2))
         out = np.array([xi, L])
         return out[:, 0] if np.ndim(t) == 0 else out
 

@@ -280,7 +280,8 @@ def test_com_jacobian_matches_finite_differences(robot):
 
 def test_batched_dynamics_are_the_scalar_methods(robot):
     """dynamics_at / com_and_jacobian_at at many states equal the one-state methods (which the
-    Lagrangian and finite-difference tests above check); a state between two others sees no
+    Lagrangian and finite-difference tests above check; com_and_jacobian is com_and_jacobian_at of
+    one state, so the CoM is held to com / com_jacobian); a state between two others sees no
     left-over of the previous pass (the CoM is read through a view of Pinocchio's storage)."""
     rng = np.random.default_rng(15)
     Q, V = map(np.array, zip(*(random_state(rng) for _ in range(4))))
@@ -290,9 +291,8 @@ def test_batched_dynamics_are_the_scalar_methods(robot):
         np.testing.assert_array_equal(M[k], robot.mass_matrix(q))
         np.testing.assert_array_equal(h[k], robot.nonlinear_effects(q, v))
         np.testing.assert_array_equal(J[k], robot.foot_jacobian(q, "foot2"))
-        c, jc = robot.com_and_jacobian(q)
-        np.testing.assert_array_equal(com[k], c)
-        np.testing.assert_array_equal(Jc[k], jc)
+        np.testing.assert_allclose(com[k], robot.com(q), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(Jc[k], robot.com_jacobian(q), rtol=0, atol=1e-15)
     assert robot.dynamics_at(Q, V)[2] is None
 
 
