@@ -56,7 +56,7 @@ from threadpoolctl import threadpool_limits
 
 from .errors import ParameterError
 from .floquet import STABILITY_ROW_NAMES, STABILITY_ROWS, floquet_multipliers, monodromy_from_pieces, stability_margins
-from .gait_builder import phase_work
+from .gait_builder import gauss_legendre_nodes, phase_work
 from .ground import GROUND_KINDS, is_number
 from .posture import SWING_TERMS, PostureCache
 from .robot import GRAVITY
@@ -81,6 +81,9 @@ CONSTRAINT_CELLS, CELL_POINTS = 30, 4
 # check's margin tolerance (1e-5) accepts points optimized without it.
 PATH_BACKOFF = 5e-6
 WORK_PANELS, WORK_POINTS = 10, 4  # Gauss-Legendre panels x points per phase for the CoT
+# s: a Newton step on a guard shorter than this is not taken (_contact_piece); an integration over less
+# is at round-off (eps t ~ 2e-17 at t ~ 0.1 s; LSODA returns nan for a span of 1e-300 s)
+NEWTON_DT = 1e-15
 FD_RELATIVE_STEP = 3e-5  # forward differences: ~sqrt(rtol) balances truncation O(h) and noise rtol/h (rtol 1e-9)
 MIN_PHASE_DURATION = 0.02  # s; a phase shorter than this is not a phase of a running gait
 FAILED_PENALTY = 1e3  # scaled residual returned where a segment cannot be integrated
@@ -410,11 +413,14 @@ class GaitProblem:
             if arc is not None:
                 dense, z_end, phi = arc, arc.y_end, (arc.phi if variational else None)
             else:
-                sol = run.integrate_phase(phase, np.asarray(z0, float), duration, method, variational)
-                if sol.status != 0:
-                    return Segment(False, sol.message)
-                dense, z_end = sol.sol, sol.y[:n, -1]
-                phi = sol.y[n:, -1].reshape(n, n) if variational else None
+                # integrated through the times _segment_from samples (the path grid and the work
+                # nodes, in one sorted list; the last is the end)
+                times = np.sort(np.concatenate(self._sample_times(duration)))
+                Y, dense, _, message = run.integrate_at(phase, np.asarray(z0, float), times, method, variational)
+                if Y is None:
+                    return Segment(False, message)
+                z_end = Y[:n, -1]
+                phi = Y[n:, -1].reshape(n, n) if variational else None
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
         return self._segment_from(run, which, dense, z_end, phi, duration)
@@ -425,13 +431,21 @@ class GaitProblem:
         phase = run.ssp if which == "ssp" else run.flight
         n = phase.dim
         try:
-            times = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
+            times, _ = self._sample_times(duration)
             values = self._path_constraints(run, which, dense(times)[:n])
             samples = self._cell_minima(which, values)
             positive, negative = phase_work(run, phase, dense, duration, WORK_PANELS, WORK_POINTS, exact=False)
             return Segment(True, "ok", z_end, samples, positive, negative, dense, phi)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
+
+    @staticmethod
+    def _sample_times(duration: float):
+        """The times at which :meth:`_segment_from` samples a phase of ``duration``: the path
+        constraints' grid (CONSTRAINT_CELLS x CELL_POINTS intervals) and the work quadrature's
+        nodes (:func:`phase_work`'s, WORK_PANELS x WORK_POINTS)."""
+        return np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1), \
+            gauss_legendre_nodes(duration, WORK_PANELS, WORK_POINTS)[0]
 
     def _cell_minima(self, which: str, values) -> np.ndarray:
         """Rows of the path constraints from their values on the phase grid, (G+1, n_rows):
@@ -639,9 +653,11 @@ class GaitProblem:
         saltation at its end are those of another vector field: max |Lambda| of the plain ends had
         kinks at feasible points (measured on the bundled 2.0 m/s peat gait: d|Lambda|/dt_s -13.1
         forward, -8.46 backward), and the forward-difference Floquet row mixed the two sides.  Here
-        a piece beyond a crossing is cut off on the segment's dense output (Newton on the guard,
-        the contact field continued: :meth:`CompliantStance.left_limit`), and a piece short of one
-        is added by integrating the stance field (in contact) from the segment's end on to it.
+        a piece beyond a crossing is cut off by Newton's method on the guard along the segment (the
+        rate from the contact field continued, :meth:`CompliantStance.left_limit`; the times kept
+        inside the segment; each step an integration of the stance field with Phi from the last
+        iterate, none below NEWTON_DT), and a piece short of one is added by integrating the stance
+        field from the segment's end on to it (one first-order step).
         On rigid ground the stance continues smoothly past take-off (the foot stays pinned,
         F_z < 0) and starts at the impact: the segment itself is used."""
         if self.kind == "rigid":
@@ -652,35 +668,36 @@ class GaitProblem:
             rate = float(ssp.takeoff_guard_gradient(z) @ ssp.left_limit(z))
             return -ssp.takeoff_guard(z) / rate if rate != 0.0 else 0.0
 
-        def crossing(t):  # Newton on the guard along the dense output, from t
-            for _ in range(newton):
-                t = min(max(t, 0.0), duration)
-                t += to_guard(seg.sol(t)[:n])
-            y = seg.sol(min(max(t, 0.0), duration))
-            return y[:n], y[n:].reshape(n, n)
+        def to_crossing(z, phi, dt, t, lo, hi, steps):
+            # (z, Phi) moved by up to `steps` Newton steps on the guard from the state z at time t of
+            # the segment (dt: the first step), each step integrated from the last iterate, its times
+            # kept in [lo, hi]
+            for _ in range(steps):
+                t_next = min(max(t + dt, lo), hi)
+                if abs(t_next - t) <= NEWTON_DT:
+                    break
+                Y = run.integrate_at(ssp, z, [0.0, t_next - t], run.ssp_method, True)[0]
+                if Y is None:
+                    raise ArithmeticError("carrying the stance segment to its guard: the integration failed")
+                z, phi, t = Y[:n, -1], Y[n:, -1].reshape(n, n) @ phi, t_next
+                dt = to_guard(z)
+            return z, phi
 
-        def extended(z, dt):  # the stance field (in contact) integrated from z for dt (< 0: backwards)
-            sol = run.integrate_phase(ssp, z, dt, run.ssp_method, True)
-            if sol.status != 0:
-                raise ArithmeticError(f"extending the stance segment to its guard: {sol.message}")
-            return sol.y[:n, -1], sol.y[n:, -1].reshape(n, n)
-
-        # take-off: the guard falls through 0 (dt > 0: not there yet, dt < 0: past it)
+        # take-off: the guard falls through 0 (dt > 0: not there yet, one step on; dt < 0: past it,
+        # Newton along the segment)
         dt = to_guard(seg.z_end)
         if dt > 0.0:
-            z_to, E = extended(seg.z_end, dt)
-            phi = E @ seg.phi
-        elif dt < 0.0:
-            z_to, phi = crossing(duration + dt)
+            z_to, phi = to_crossing(seg.z_end, seg.phi, dt, duration, -np.inf, np.inf, 1)
         else:
-            z_to, phi = seg.z_end, seg.phi
-        # touchdown: the guard rises through 0 (dt > 0: the segment starts above the surface)
+            z_to, phi = to_crossing(seg.z_end, seg.phi, dt, duration, 0.0, duration, newton + 1)
+        # touchdown: the guard rises through 0 (dt > 0: the segment starts above the surface, Newton
+        # along it; dt < 0: in the ground, one step back); Phi(T) Phi(0 -> t_c)^-1
         z0 = seg.sol(0.0)[:n]
         dt = to_guard(z0)
         if dt > 0.0:
-            phi = np.linalg.solve(crossing(dt)[1].T, phi.T).T  # Phi(T) Phi(t_c)^-1
+            phi = np.linalg.solve(to_crossing(z0, np.eye(n), dt, 0.0, 0.0, duration, newton + 1)[1].T, phi.T).T
         elif dt < 0.0:
-            phi = np.linalg.solve(extended(z0, dt)[1].T, phi.T).T  # Phi(T) Phi(0 -> t_c)^-1, t_c < 0
+            phi = np.linalg.solve(to_crossing(z0, np.eye(n), dt, 0.0, -np.inf, np.inf, 1)[1].T, phi.T).T
         return z_to, phi
 
     def _landing_piece(self, run: HybridRunner, seg: Segment):

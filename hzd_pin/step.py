@@ -136,6 +136,23 @@ class _BudgetExceeded(Exception):
     """Raised by a budgeted right-hand side; never leaves :func:`budgeted_solve_ivp`."""
 
 
+def _counted(fun, budget: int, size: int):
+    """``(fun counted, limit)``: ``fun`` raising _BudgetExceeded once called more than ``limit =
+    budget / max(size, BUDGET_MIN_SIZE)`` times (a step of solve_ivp's dense output costs ~14 floats
+    per value plus a floor of Python objects, ~0.7 kB: a state of fewer than BUDGET_MIN_SIZE values
+    counts as that many)."""
+    limit = max(1, int(budget) // max(BUDGET_MIN_SIZE, size))
+    calls = [0]
+
+    def counted(t, y):
+        calls[0] += 1
+        if calls[0] > limit:
+            raise _BudgetExceeded
+        return fun(t, y)
+
+    return counted, limit
+
+
 def budgeted_solve_ivp(fun, t_span, y0, budget: int, option: str = "StepOptions.evaluation_budget", **kwargs):
     """:func:`scipy.integrate.solve_ivp` that gives up once ``fun`` was called more than
     ``budget / max(len(y0), BUDGET_MIN_SIZE)`` times (:attr:`StepOptions.evaluation_budget`): then a failed result
@@ -150,17 +167,7 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, option: str = "StepOptions.
     from scipy.integrate._ivp.ivp import OdeResult
 
     y0 = np.asarray(y0, dtype=float)
-    # a step of the dense output costs ~14 floats per value plus a floor of Python objects (~0.7 kB):
-    # a state of fewer than BUDGET_MIN_SIZE values counts as that many
-    limit = max(1, int(budget) // max(BUDGET_MIN_SIZE, y0.size))
-    calls = [0]
-
-    def counted(t, y):
-        calls[0] += 1
-        if calls[0] > limit:
-            raise _BudgetExceeded
-        return fun(t, y)
-
+    counted, limit = _counted(fun, budget, y0.size)
     try:
         # where the trajectory blows up (a trial point of an optimization far from any gait) the
         # right-hand side overflows and LSODA gives up with "Unexpected istate in LSODA." after a
@@ -186,6 +193,67 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, option: str = "StepOptions.
                          y_events=None if events is None else [np.empty((0, y0.size))] * n_events,
                          nfev=limit, njev=0, nlu=0, status=-1, success=False,
                          message=f"gave up after {limit} right-hand-side evaluations of {y0.size} values ({option})")
+
+
+def budgeted_odeint(fun, jac, y0, times, budget: int, rtol: float, atol, option: str = "StepOptions.evaluation_budget"):
+    """LSODA from ``y0`` at ``times[0]`` through the monotone output ``times`` in one call of
+    :func:`scipy.integrate.odeint` -- the same ODEPACK LSODA that ``solve_ivp(method="LSODA")``
+    drives one step at a time from Python -- with the budget of :func:`budgeted_solve_ivp`
+    (``fun(t, y)``, ``jac(t, y)``: solve_ivp's signatures).  Returns ``(Y, nfev, njev, message)``:
+    ``Y`` (len(y0), len(times)) the solution at ``times``, or None where the integration failed
+    (``message`` says why).
+
+    LSODA interpolates the outputs from its own steps (its Nordsieck history, as solve_ivp's dense
+    output does), so the times do not change the steps; it does not step beyond the last time
+    (``tcrit``, as solve_ivp's ``t_bound``).  Measured on the bundled 2.0 m/s peat gait's stance
+    (161 output times): 11.4 ms against solve_ivp's 20.9 ms with its dense output, 28.8 against
+    46.8 ms with the fundamental matrix (session 24): solve_ivp's per-step Python was half the cost."""
+    from scipy.integrate import ODEintWarning, odeint
+
+    y0 = np.asarray(y0, dtype=float)
+    times = np.asarray(times, dtype=float)
+    counted, limit = _counted(fun, budget, y0.size)
+    try:
+        # as in budgeted_solve_ivp: a blown-up trial state is this result's failure, not a warning
+        with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore",
+                                                                          divide="ignore"):
+            warnings.simplefilter("always")
+            Y, info = odeint(counted, y0, times, Dfun=jac, tfirst=True, full_output=True, printmessg=False,
+                             rtol=rtol, atol=atol, tcrit=times[-1:], mxstep=limit)
+        _pass_through([w for w in caught if not issubclass(w.category, ODEintWarning)])
+    except _BudgetExceeded:
+        return None, limit, 0, f"gave up after {limit} right-hand-side evaluations of {y0.size} values ({option})"
+    nfev, njev = int(info["nfe"][-1]), int(info["nje"][-1])
+    if info["message"] != "Integration successful.":
+        return None, nfev, njev, f"LSODA failed: {info['message']}"
+    if not np.all(np.isfinite(Y)):
+        return None, nfev, njev, "the solution is not finite (the state overflowed)"
+    return Y.T, nfev, njev, "ok"
+
+
+class SampledSolution:
+    """A fixed-duration integration's solution at the output times it was integrated for,
+    callable like solve_ivp's dense output: ``sol(t)`` the state (then Phi's rows) at ``t``, a
+    scalar or an array of times.  At the output ``times`` (increasing, (N,); ``values`` (n, N)) it is
+    the stored value; at any other time it integrates the same system from the last output time
+    before it (``extend(y, dt)``: the state ``dt`` later), so that it is accurate to the
+    integrator's tolerance everywhere, as a dense output is; those are the exceptions (the
+    optimizer's segments are evaluated on the times they were integrated for)."""
+
+    def __init__(self, times, values, extend):
+        self.times, self.values, self._extend = np.asarray(times, dtype=float), np.asarray(values), extend
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        ts = np.atleast_1d(t)
+        idx = np.minimum(np.searchsorted(self.times, ts), self.times.size - 1)
+        hit = self.times[idx] == ts
+        out = np.empty((self.values.shape[0], ts.size))
+        out[:, hit] = self.values[:, idx[hit]]
+        for j in np.flatnonzero(~hit):
+            k = min(max(int(np.searchsorted(self.times, ts[j], side="right")) - 1, 0), self.times.size - 1)
+            out[:, j] = self._extend(self.values[:, k], ts[j] - self.times[k])
+        return out[:, 0] if t.ndim == 0 else out
 
 
 @dataclass
@@ -365,41 +433,74 @@ class HybridRunner:
             names.append("excessive_penetration")
         return events, names
 
+    def _system(self, phase, z0, variational: bool):
+        """``(rhs, jac, y0, atol)`` of one phase's zero dynamics from z0, with Phi when ``variational``."""
+        opts = self.options
+        n = phase.dim
+        if not variational:
+            return phase, phase.jacobian, np.asarray(z0, float), opts.atol
+        linearization = getattr(phase, "linearization", None) or (lambda z: (phase(0.0, z), phase.jacobian(0.0, z)))
+
+        def rhs(t, y):
+            f, J = linearization(y[:n])
+            out = np.empty(n + n * n)
+            out[:n] = f
+            np.matmul(J, y[n:].reshape(n, n), out=out[n:].reshape(n, n))  # Phi' = (df/dz) Phi
+            return out
+
+        def jac(t, y):
+            J = phase.jacobian(t, y[:n])
+            out = np.zeros((n + n * n, n + n * n))
+            out[:n, :n] = J
+            out[n:, n:] = np.kron(J, np.eye(n))  # d(J Phi)/dPhi, row-major Phi; d/dz of J Phi neglected
+            return out
+
+        y0 = np.concatenate([z0, np.eye(n).ravel()])
+        # Phi(0) = I: its entries are controlled to rtol absolute (relative accuracy rtol of
+        # the unit columns); the state's atol would demand ~1e-11 of entries that pass
+        # through 0 (measured on the compliant SSP: 4x the steps, |Lambda| equal to 4e-10)
+        atol = np.concatenate([np.full(n, opts.atol), np.full(n * n, opts.rtol)])
+        return rhs, jac, y0, atol
+
     def integrate_phase(self, phase, z0, t_max: float, method: str, variational: bool, events=None,
                         first_step: float | None = None):
         """solve_ivp of one phase's zero dynamics (optionally with Phi), dense output."""
         opts = self.options
-        n = phase.dim
-        if variational:
-            linearization = getattr(phase, "linearization", None) or (lambda z: (phase(0.0, z), phase.jacobian(0.0, z)))
-
-            def rhs(t, y):
-                f, J = linearization(y[:n])
-                out = np.empty(n + n * n)
-                out[:n] = f
-                np.matmul(J, y[n:].reshape(n, n), out=out[n:].reshape(n, n))  # Phi' = (df/dz) Phi
-                return out
-
-            def jac(t, y):
-                J = phase.jacobian(t, y[:n])
-                out = np.zeros((n + n * n, n + n * n))
-                out[:n, :n] = J
-                out[n:, n:] = np.kron(J, np.eye(n))  # d(J Phi)/dPhi, row-major Phi; d/dz of J Phi neglected
-                return out
-
-            y0 = np.concatenate([z0, np.eye(n).ravel()])
-            # Phi(0) = I: its entries are controlled to rtol absolute (relative accuracy rtol of
-            # the unit columns); the state's atol would demand ~1e-11 of entries that pass
-            # through 0 (measured on the compliant SSP: 4x the steps, |Lambda| equal to 4e-10)
-            atol = np.concatenate([np.full(n, opts.atol), np.full(n * n, opts.rtol)])
-        else:
-            rhs, jac, y0 = phase, phase.jacobian, np.asarray(z0, float)
-            atol = opts.atol
+        rhs, jac, y0, atol = self._system(phase, z0, variational)
         kwargs = {"jac": jac} if method in ("Radau", "BDF", "LSODA") else {}
         if first_step is not None:
             kwargs["first_step"] = first_step
         return budgeted_solve_ivp(rhs, (0.0, t_max), y0, opts.evaluation_budget, method=method, rtol=opts.rtol,
                                   atol=atol, dense_output=True, events=events, **kwargs)
+
+    def integrate_at(self, phase, z0, times, method: str, variational: bool):
+        """One phase's zero dynamics (optionally with Phi) from z0 at ``times[0] = 0`` through the
+        monotone output ``times``, no events (the optimizer's fixed-duration segments):
+        ``(Y, sol, nfev, message)`` with ``Y`` (n, len(times)) the solution at ``times`` and
+        ``sol`` a :class:`SampledSolution` (None for decreasing times), or ``(None, None, nfev,
+        message)`` where it failed.  LSODA by :func:`budgeted_odeint`, the other methods by
+        solve_ivp's dense output."""
+        opts = self.options
+        rhs, jac, y0, atol = self._system(phase, z0, variational)
+        times = np.asarray(times, dtype=float)
+        if method != "LSODA":
+            sol = self.integrate_phase(phase, z0, float(times[-1]), method, variational)
+            if sol.status != 0:
+                return None, None, sol.nfev, sol.message
+            return sol.sol(times), sol.sol, sol.nfev, "ok"
+
+        def extend(y, dt):
+            if dt == 0.0:
+                return y
+            Y_dt = budgeted_odeint(rhs, jac, y, [0.0, dt], opts.evaluation_budget, opts.rtol, atol)[0]
+            if Y_dt is None:
+                raise ArithmeticError("the segment's integration failed between its output times")
+            return Y_dt[:, -1]
+
+        Y, nfev, _, message = budgeted_odeint(rhs, jac, y0, times, opts.evaluation_budget, opts.rtol, atol)
+        if Y is None or times[-1] < times[0]:
+            return Y, None, nfev, message
+        return Y, SampledSolution(times, Y, extend), nfev, message
 
     def step(self, z_ssp_plus, variational: bool = False) -> StepResult:
         """One hybrid step from z_s+ (see the module docstring); never raises."""

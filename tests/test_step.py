@@ -245,6 +245,47 @@ def test_a_blown_up_integration_is_a_quiet_failure(monkeypatch):
     assert res.success
 
 
+@pytest.mark.parametrize("variational", [False, True])
+def test_integration_at_output_times_is_the_dense_output(robot, guess, variational):
+    """HybridRunner.integrate_at (LSODA through odeint at fixed output times, the optimizer's
+    segments) against solve_ivp's dense output of the same phase at a tight tolerance: equal to the
+    loose tolerance at the output times and, through SampledSolution's integration from the last
+    output time, between them; the fundamental matrix too."""
+    loose, tight = make_runner(robot, guess, "peat"), make_runner(robot, guess, "peat", **TIGHT)
+    z0 = start_state(loose, guess)
+    duration = 0.5 * loose.step(z0).t_ssp
+    times = np.linspace(0.0, duration, 41)
+    Y, sol, nfev, message = loose.integrate_at(loose.ssp, z0, times, "LSODA", variational)
+    assert message == "ok" and nfev > 0 and Y.shape == (42 if variational else 6, times.size)
+    ref = tight.integrate_phase(tight.ssp, z0, duration, "DOP853", variational).sol
+    scale = np.abs(ref(times)).max(axis=1, keepdims=True)
+    assert np.abs(Y - ref(times)).max(axis=1, keepdims=True).max() / scale.max() < 1e-6
+    assert np.array_equal(sol(times[7]), Y[:, 7]) and np.array_equal(sol(times), Y)
+    between = 0.5 * (times[7] + times[8])  # not an output time: integrated from times[7]
+    assert np.all(np.abs(sol(between) - ref(between)) <= 1e-6 * scale[:, 0])
+    assert np.abs(sol(between) - Y[:, 7]).max() > 1e-6  # it did move
+    backwards, none, _, _ = loose.integrate_at(loose.ssp, Y[:6, -1], [0.0, -duration], "LSODA", False)
+    assert none is None and np.abs(backwards[:, -1] - z0).max() < 1e-5 * np.abs(z0).max()
+
+
+def test_integration_at_output_times_fails_quietly(robot, guess):
+    """budgeted_odeint: over the evaluation budget, or a state that overflows, is a failed result
+    naming why, with no warning on stderr."""
+    import warnings
+
+    from hzd_pin import step
+
+    run = make_runner(robot, guess, "peat", evaluation_budget=50 * 42)
+    z0 = start_state(run, guess)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Y, sol, nfev, message = run.integrate_at(run.ssp, z0, [0.0, 0.1], "LSODA", False)
+        assert Y is None and sol is None and message.startswith("gave up after 50 right-hand-side evaluations")
+        Y, _, _, message = step.budgeted_odeint(lambda t, y: np.exp(1e3 * y), None, [1.0], [0.0, 1.0], 10**6,
+                                                1e-8, 1e-10)
+        assert Y is None and message == "the solution is not finite (the state overflowed)"
+
+
 def test_no_event_at_the_phase_start(stepped):
     """Both phases start on their guard surface's far side: no zero-length phase."""
     run, z0, res = stepped
