@@ -223,6 +223,41 @@ def _check_silva_parameters(law) -> None:
     object.__setattr__(law, "delta_max", _check_param(law.role, "delta_max", law.delta_max, 0.0, False))
 
 
+# The laws' scalar paths as plain functions of floats, ``(F, dF/d...)``: the laws' ``scalar`` methods
+# call them, and hzd_pin.stance_field compiles the same source (numba) into the stance field.
+def silva_normal_scalar(K: float, c: float, dz: float, dz_dot: float):
+    """Eq. (1b) and its partials ``(Fz, dFz/d dz, dFz/d dz_dot)``, ``c = B / delta_max**0.9``."""
+    if not dz > 0.0:
+        return 0.0, 0.0, 0.0
+    p = SILVA_DAMPING_EXPONENT
+    dp = dz**p
+    return K * dz + c * dp * dz_dot, K + p * c * dp / dz * dz_dot, c * dp
+
+
+def exponential_normal_scalar(K: float, eta: float, nu: float, dz: float, dz_dot: float):
+    """Eq. (2) and its partials ``(Fz, dFz/d dz, dFz/d dz_dot)`` (the exponent saturates at
+    EXP_ARGUMENT_LIMIT instead of overflowing)."""
+    if not dz > 0.0:
+        return 0.0, 0.0, 0.0
+    f = K * math.exp(min(eta * dz_dot, EXP_ARGUMENT_LIMIT)) * dz**nu
+    return f, nu * f / dz, eta * f
+
+
+def hertz_normal_scalar(K: float, nu: float, dz: float, dz_dot: float):
+    """Hertz ``K dz**nu`` and its partials ``(Fz, dFz/d dz, dFz/d dz_dot = 0)``."""
+    if not dz > 0.0:
+        return 0.0, 0.0, 0.0
+    f = K * dz**nu
+    return f, nu * f / dz, 0.0
+
+
+def silva_tangential_scalar(K: float, c: float, dx: float, dz: float, dx_dot: float):
+    """Eq. (1a) and its partials ``(Fx, dFx/d dx, dFx/d dz, dFx/d dx_dot)``, ``c = B / delta_max``."""
+    if not dz > 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    return -(K * dx + c * dz * dx_dot), -K, -c * dx_dot, -c * dz
+
+
 class _Law:
     """Shared behaviour of the contact laws (frozen dataclasses defined below)."""
 
@@ -300,11 +335,7 @@ class SilvaNormal(_Law):
 
     def scalar(self, dz: float, dz_dot: float):
         """Fast scalar path: ``(Fz, dFz/d dz, dFz/d dz_dot)``, same values as above."""
-        if not dz > 0.0:
-            return 0.0, 0.0, 0.0
-        c, p = self.damping_coefficient, SILVA_DAMPING_EXPONENT
-        dp = dz**p
-        return self.K * dz + c * dp * dz_dot, self.K + p * c * dp / dz * dz_dot, c * dp
+        return silva_normal_scalar(self.K, self.damping_coefficient, dz, dz_dot)
 
     def arrays(self, dz, dz_dot):
         """:meth:`scalar` at arrays (N,), ``(Fz, dFz/d dz, dFz/d dz_dot)``: the batched fields' path."""
@@ -376,10 +407,7 @@ class ExponentialNormal(_Law):
 
     def scalar(self, dz: float, dz_dot: float):
         """Fast scalar path: ``(Fz, dFz/d dz, dFz/d dz_dot)``, same values as above."""
-        if not dz > 0.0:
-            return 0.0, 0.0, 0.0
-        f = self.K * math.exp(min(self.eta * dz_dot, EXP_ARGUMENT_LIMIT)) * dz**self.nu
-        return f, self.nu * f / dz, self.eta * f
+        return exponential_normal_scalar(self.K, self.eta, self.nu, dz, dz_dot)
 
     def arrays(self, dz, dz_dot):
         """:meth:`scalar` at arrays (N,), ``(Fz, dFz/d dz, dFz/d dz_dot)``: the batched fields' path."""
@@ -428,10 +456,7 @@ class HertzNormal(_Law):
 
     def scalar(self, dz: float, dz_dot: float):
         """Fast scalar path: ``(Fz, dFz/d dz, dFz/d dz_dot)``, same values as above."""
-        if not dz > 0.0:
-            return 0.0, 0.0, 0.0
-        f = self.K * dz**self.nu
-        return f, self.nu * f / dz, 0.0
+        return hertz_normal_scalar(self.K, self.nu, dz, dz_dot)
 
     def arrays(self, dz, dz_dot):
         """:meth:`scalar` at arrays (N,), ``(Fz, dFz/d dz, dFz/d dz_dot)``: the batched fields' path."""
@@ -500,10 +525,7 @@ class SilvaTangential(_Law):
 
     def scalar(self, dx: float, dz: float, dx_dot: float):
         """Fast scalar path: ``(Fx, dFx/d dx, dFx/d dz, dFx/d dx_dot)``, same values as above."""
-        if not dz > 0.0:
-            return 0.0, 0.0, 0.0, 0.0
-        c = self.damping_coefficient
-        return -(self.K * dx + c * dz * dx_dot), -self.K, -c * dx_dot, -c * dz
+        return silva_tangential_scalar(self.K, self.damping_coefficient, dx, dz, dx_dot)
 
     def arrays(self, dx, dz, dx_dot):
         """:meth:`scalar` at arrays (N,), ``(Fx, dFx/d dx, dFx/d dz, dFx/d dx_dot)``: the batched fields' path."""

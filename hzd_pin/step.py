@@ -440,8 +440,11 @@ class HybridRunner:
         if not variational:
             return phase, phase.jacobian, np.asarray(z0, float), opts.atol
         linearization = getattr(phase, "linearization", None) or (lambda z: (phase(0.0, z), phase.jacobian(0.0, z)))
+        compiled = getattr(phase, "variational_field", None)  # the compliant stance's, in one call
 
         def rhs(t, y):
+            if compiled is not None:
+                return compiled(y)
             f, J = linearization(y[:n])
             out = np.empty(n + n * n)
             out[:n] = f

@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import stance_field
 from .ground import CompliantGround, ExponentialNormal, HertzNormal, SilvaNormal
 from .posture import FOOT_TERMS, JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureCache, PostureMap, PostureTable, rotation
 from .robot import GRAVITY, FiveLinkRobot
@@ -211,6 +212,9 @@ class _Phase:
         return out
 
 
+_NO_J, _NO_D = np.empty((6, 6)), np.empty((4, 6))  # CompliantStance.__call__: not written (no Jacobian)
+
+
 class CompliantStance(_Phase):
     """Compliant single-support zero dynamics, z_s = [x, z, theta, p_x, p_z, sigma] (eq. 13).
 
@@ -234,6 +238,11 @@ class CompliantStance(_Phase):
         self.ground = ground
         self._guard = TAKEOFF_GUARDS[type(ground.normal)]
         self._last = (None, None)  # (z bytes, ContactState): the integrator's events re-ask for the same z
+        # the compiled field (hzd_pin.stance_field): the table's coefficients of JACOBIAN_TERMS and the
+        # parameter vector
+        table = self.posture if isinstance(self.posture, PostureTable) else None
+        self._C = np.ascontiguousarray(table._coeffs[JACOBIAN_TERMS]) if table is not None else np.zeros((10, 1))
+        self._P = stance_field.parameters(table, constraint, self.mass, ground, GRAVITY)
 
     # ------------------------------------------------------------------ state
     def contact(self, z, exact: bool = False) -> ContactState:
@@ -285,68 +294,44 @@ class CompliantStance(_Phase):
         return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
 
     def __call__(self, t, z) -> np.ndarray:
-        c = self.contact(z)
-        fx, fz = c.force
-        m = self.mass
-        return np.array([z[3] / m, z[4] / m, c.theta_dot, fx, fz - m * GRAVITY, c.d[1] * fx - c.d[0] * fz])
+        """Eq. (13)'s right-hand side at z (:func:`hzd_pin.stance_field.field_from_terms`)."""
+        z = np.ascontiguousarray(z, dtype=float)
+        f = np.empty(6)
+        if not stance_field.table_field(z, self._C, self._P, f, _NO_J, _NO_D, False):
+            self._exact_field(z, f, _NO_J, _NO_D, False)
+        return f
 
     def jacobian(self, t, z) -> np.ndarray:
         """Analytic df/dz, (6, 6)."""
         return self.linearization(z)[1]
 
     def linearization(self, z, with_deformation: bool = False):
-        """``(f(z), df/dz)`` in one pass, in scalar arithmetic (the variational equations'
-        inner loop): chain rule through the posture's s-derivatives and the planar rotation.
-        With ``with_deformation`` also d[dx, dz, dx_dot, dz_dot]/dz, (4, 6)."""
-        x, zc, theta, px, pz, sigma = np.asarray(z, dtype=float).tolist()
-        m, span = self.mass, self.constraint.span
-        phase = (x - self.constraint.xi_start) / span
-        rx, rz, drx, drz, ddrx, ddrz, inertia, dinertia, beta, dbeta = self.posture.terms(phase, JACOBIAN_TERMS)
-        s_dot = px / (m * span)
-        th = (sigma - beta * s_dot) / inertia
-        th_x = (-dbeta * s_dot - th * dinertia) / (inertia * span)
-        th_px = -beta / (inertia * m * span)
-        th_sig = 1.0 / inertia
-        c, sn = math.cos(theta), math.sin(theta)
-        e0, e1 = rz * th + drx * s_dot, -rx * th + drz * s_dot
-        d0, d1 = c * rx + sn * rz, -sn * rx + c * rz
-        dd0, dd1 = c * e0 + sn * e1, -sn * e0 + c * e1  # d_dot
-        # body-frame derivatives of e, then rotate
-        ex_x = rz * th_x + (drz * th + ddrx * s_dot) / span
-        ez_x = -rx * th_x + (-drx * th + ddrz * s_dot) / span
-        ex_p, ez_p = rz * th_px + drx / (m * span), -rx * th_px + drz / (m * span)
-        ex_s, ez_s = rz * th_sig, -rx * th_sig
-        # d(d)/dx, d(d)/dtheta
-        r0, r1 = drx / span, drz / span
-        d0_x, d1_x = c * r0 + sn * r1, -sn * r0 + c * r1
-        d0_t, d1_t = c * rz - sn * rx, -sn * rz - c * rx  # R Omega rho
-        # d(d_dot)/(x, theta, px, sigma)
-        v0_x, v1_x = c * ex_x + sn * ez_x, -sn * ex_x + c * ez_x
-        v0_t, v1_t = c * e1 - sn * e0, -sn * e1 - c * e0  # R Omega e
-        v0_p, v1_p = c * ex_p + sn * ez_p, -sn * ex_p + c * ez_p
-        v0_s, v1_s = c * ex_s + sn * ez_s, -sn * ex_s + c * ez_s
-        deformation = (x + d0, -(zc + d1), px / m + dd0, -(pz / m + dd1))
-        fx, fz, a0, a1, a2, b1, b3 = self.ground.contact_partials(*deformation)
-        # dF = G D with G = [[a0, a1, a2, 0], [0, b1, 0, b3]] and D = d(deformation)/dz (below),
-        # written out on their nonzero entries
-        F0 = (a0 * (1.0 + d0_x) - a1 * d1_x + a2 * v0_x, -a1, a0 * d0_t - a1 * d1_t + a2 * v0_t,
-              a2 * (1.0 / m + v0_p), 0.0, a2 * v0_s)
-        F1 = (-b1 * d1_x - b3 * v1_x, -b1, -b1 * d1_t - b3 * v1_t, -b3 * v1_p, -b3 / m, -b3 * v1_s)
-        J5 = [d1 * p - d0 * q for p, q in zip(F0, F1)]  # sigma_dot = d1 F_x - d0 F_z
-        J5[0] += d1_x * fx - d0_x * fz
-        J5[2] += d1_t * fx - d0_t * fz
-        J = np.array([(0.0, 0.0, 0.0, 1.0 / m, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0 / m, 0.0),
-                      (th_x, 0.0, 0.0, th_px, 0.0, th_sig), F0, F1, J5])
-        f = np.array([px / m, pz / m, th, fx, fz - m * GRAVITY, d1 * fx - d0 * fz])
-        if not with_deformation:
-            return f, J
-        D = np.array([
-            [1.0 + d0_x, 0.0, d0_t, 0.0, 0.0, 0.0],
-            [-d1_x, -1.0, -d1_t, 0.0, 0.0, 0.0],
-            [v0_x, 0.0, v0_t, 1.0 / m + v0_p, 0.0, v0_s],
-            [-v1_x, 0.0, -v1_t, -v1_p, -1.0 / m, -v1_s],
-        ])
-        return f, J, D
+        """``(f(z), df/dz)`` in one pass (the variational equations' inner loop): the chain rule
+        through the posture's s-derivatives and the planar rotation, compiled
+        (:func:`hzd_pin.stance_field.field_from_terms`).  With ``with_deformation`` also
+        d[dx, dz, dx_dot, dz_dot]/dz, (4, 6)."""
+        z = np.ascontiguousarray(z, dtype=float)
+        f, J, D = np.empty(6), np.empty((6, 6)), np.empty((4, 6))
+        if not stance_field.table_field(z, self._C, self._P, f, J, D, True):
+            self._exact_field(z, f, J, D, True)
+        return (f, J, D) if with_deformation else (f, J)
+
+    def variational_field(self, y) -> np.ndarray:
+        """The variational system's right-hand side ``[f(z), (df/dz) Phi]`` (42,) at ``y = [z, Phi]``
+        (Phi row-major), compiled in one call."""
+        y = np.ascontiguousarray(y, dtype=float)
+        out = np.empty(42)
+        if not stance_field.table_variational(y, self._C, self._P, out):
+            f, J = self.linearization(y[:6])
+            out[:6] = f
+            out[6:] = (J @ y[6:].reshape(6, 6)).ravel()
+        return out
+
+    def _exact_field(self, z, f, J, D, jacobian: bool) -> None:
+        """The compiled field with the posture terms of ``self.posture`` at z's phase (outside the
+        table's domain: the exact map's)."""
+        terms = self.posture.terms((z[0] - self.constraint.xi_start) / self.constraint.span, JACOBIAN_TERMS)
+        stance_field.field_from_terms(z, np.asarray(terms, dtype=float), self._P, f, J, D, jacobian)
 
     # ----------------------------------------------------------------- guard
     def com_height(self, z) -> float:

@@ -211,6 +211,38 @@ def test_compliant_stance_jacobians(robot, guess, ground):
     assert_jacobian(lambda y: np.array([run.ssp.takeoff_guard(y)]), z, run.ssp.takeoff_guard_gradient(z), rtol=1e-7)
 
 
+@pytest.mark.parametrize("ground", COMPLIANT_GROUNDS)
+def test_compiled_stance_field_from_the_table_is_the_exact_postures(robot, guess, ground):
+    """The compiled stance field (hzd_pin.stance_field) from the posture table's coefficients equals
+    the same field from the exact posture map (tabulate=False: its terms from Pinocchio) to the
+    table's accuracy, in contact and out of it and beyond the table's domain (there it takes the
+    exact map's terms); the variational right-hand side is [f, (df/dz) Phi]; an unregistered law is
+    refused."""
+    from hzd_pin.stance_field import parameters
+    from hzd_pin.zero_dynamics import CompliantStance
+
+    law = stance_ground(ground)
+    run = HybridRunner(robot, guess.alpha_ssp, guess.alpha_flight, guess.xi_ssp, guess.xi_flight, law)
+    exact = CompliantStance(robot, run.vc_ssp, law, tabulate=False)
+    beyond = in_contact_state(run)
+    beyond[0] = run.vc_ssp.xi_start + 1.4 * run.vc_ssp.span  # phase 1.4: outside TABLE_DOMAIN
+    for z in (in_contact_state(run), in_contact_state(run, penetration=-0.002), beyond):
+        (f, J), (f_e, J_e) = run.ssp.linearization(z), exact.linearization(z)
+        np.testing.assert_allclose(f, f_e, rtol=1e-11, atol=1e-11 * np.abs(f_e).max())
+        np.testing.assert_allclose(J, J_e, rtol=1e-11, atol=1e-11 * np.abs(J_e).max())
+        np.testing.assert_array_equal(run.ssp(0.0, z), f)
+        phi = np.random.default_rng(3).standard_normal((6, 6))
+        y = np.concatenate([z, phi.ravel()])
+        np.testing.assert_allclose(run.ssp.variational_field(y), np.concatenate([f, (J @ phi).ravel()]),
+                                   rtol=1e-14, atol=1e-14 * np.abs(J).max())
+
+    class Other(HertzNormal):
+        pass
+
+    with pytest.raises(TypeError, match="compiled stance field has no law Other"):
+        parameters(None, run.vc_ssp, robot.mass, CompliantGround("x", law.mu, Other(K=2e5), law.tangential), GRAVITY)
+
+
 def test_out_of_contact_stance_has_no_ground_force(robot, guess):
     run = runner_for(robot, guess, "peat")
     z = in_contact_state(run, penetration=-0.01)
@@ -436,12 +468,16 @@ def test_batched_stance_field_is_each_columns_field(robot, guess, ground):
     Z = np.array([in_contact_state(runs[0], penetration=0.004), in_contact_state(runs[1], penetration=-0.002),
                   in_contact_state(runs[2], penetration=0.001, x=0.0), in_contact_state(runs[3], penetration=0.003)])
     Z[3, 0] = runs[3].vc_ssp.xi_start + 1.4 * runs[3].vc_ssp.span  # phase 1.4: beyond TABLE_DOMAIN
+    # f's row 4 is F_z - m g, which cancels near F_z = m g: compared as F_z (rtol 1e-12 of the
+    # difference would be 1e-13 of F_z, the posture tables' summation rounding amplified by dF_z/d dz:
+    # the compiled field sums the table in its own order)
+    weight = np.array([0.0, 0.0, 0.0, 0.0, runs[0].ssp.mass * GRAVITY, 0.0])
     for variational in (False, True):
         batch = CompliantStanceBatch([r.ssp for r in runs], variational)
         f, J = batch.linearization_at(Z.T)
         for c, run in enumerate(runs):
             f_c, J_c = run.ssp.linearization(Z[c])
-            np.testing.assert_allclose(f[:, c], f_c, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(f[:, c] + weight, f_c + weight, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(J[c], J_c, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(batch.penetration(batch.initial_state(Z)),
                                    [run.ssp.contact(z).deformation[1] for run, z in zip(runs, Z)], rtol=1e-12, atol=1e-15)
