@@ -30,7 +30,8 @@ from numba import njit
 
 from . import ground as _ground
 
-__all__ = ["parameters", "table_field", "table_variational", "field_from_terms", "NORMAL_LAW_CODES"]
+__all__ = ["parameters", "table_field", "table_variational", "field_from_terms", "variational_from_terms",
+           "NORMAL_LAW_CODES"]
 
 # the normal laws' codes in the parameter vector and how their parameters are packed (n0, n1, n2)
 NORMAL_LAW_CODES = {_ground.SilvaNormal: 0, _ground.ExponentialNormal: 1, _ground.HertzNormal: 2}
@@ -160,12 +161,9 @@ def table_field(z, C, P, f, J, D, jacobian):
 
 
 @njit(cache=True)
-def table_variational(y, C, P, out):
+def variational_from_terms(y, T, P, out):
     """The variational system's right-hand side ``[f(z), (df/dz) Phi]`` (42,) at ``y = [z, Phi]``
-    (Phi row-major) into ``out``; False outside the table's domain."""
-    T = np.empty(C.shape[0])
-    if not _table_terms(y, C, P, T):
-        return False
+    (Phi row-major) into ``out``, from the posture terms ``T`` as :func:`field_from_terms`."""
     f, J, D = np.empty(6), np.empty((6, 6)), np.empty((4, 6))
     field_from_terms(y, T, P, f, J, D, True)
     out[:6] = f
@@ -175,4 +173,14 @@ def table_variational(y, C, P, out):
             for k in range(6):
                 acc += J[i, k] * y[6 + 6 * k + j]
             out[6 + 6 * i + j] = acc
+
+
+@njit(cache=True)
+def table_variational(y, C, P, out):
+    """:func:`variational_from_terms` with the terms from the table; False (nothing written)
+    outside the table's domain."""
+    T = np.empty(C.shape[0])
+    if not _table_terms(y, C, P, T):
+        return False
+    variational_from_terms(y, T, P, out)
     return True

@@ -442,14 +442,14 @@ class HybridRunner:
         linearization = getattr(phase, "linearization", None) or (lambda z: (phase(0.0, z), phase.jacobian(0.0, z)))
         compiled = getattr(phase, "variational_field", None)  # the compliant stance's, in one call
 
-        def rhs(t, y):
-            if compiled is not None:
-                return compiled(y)
+        def assembled(t, y):
             f, J = linearization(y[:n])
             out = np.empty(n + n * n)
             out[:n] = f
             np.matmul(J, y[n:].reshape(n, n), out=out[n:].reshape(n, n))  # Phi' = (df/dz) Phi
             return out
+
+        rhs = assembled if compiled is None else (lambda t, y: compiled(y))
 
         def jac(t, y):
             J = phase.jacobian(t, y[:n])
@@ -484,13 +484,13 @@ class HybridRunner:
         message)`` where it failed.  LSODA by :func:`budgeted_odeint`, the other methods by
         solve_ivp's dense output."""
         opts = self.options
-        rhs, jac, y0, atol = self._system(phase, z0, variational)
         times = np.asarray(times, dtype=float)
         if method != "LSODA":
             sol = self.integrate_phase(phase, z0, float(times[-1]), method, variational)
             if sol.status != 0:
                 return None, None, sol.nfev, sol.message
             return sol.sol(times), sol.sol, sol.nfev, "ok"
+        rhs, jac, y0, atol = self._system(phase, z0, variational)
 
         def extend(y, dt):
             if dt == 0.0:

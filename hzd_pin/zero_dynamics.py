@@ -298,7 +298,7 @@ class CompliantStance(_Phase):
         z = np.ascontiguousarray(z, dtype=float)
         f = np.empty(6)
         if not stance_field.table_field(z, self._C, self._P, f, _NO_J, _NO_D, False):
-            self._exact_field(z, f, _NO_J, _NO_D, False)
+            stance_field.field_from_terms(z, self._exact_terms(z), self._P, f, _NO_J, _NO_D, False)
         return f
 
     def jacobian(self, t, z) -> np.ndarray:
@@ -313,7 +313,7 @@ class CompliantStance(_Phase):
         z = np.ascontiguousarray(z, dtype=float)
         f, J, D = np.empty(6), np.empty((6, 6)), np.empty((4, 6))
         if not stance_field.table_field(z, self._C, self._P, f, J, D, True):
-            self._exact_field(z, f, J, D, True)
+            stance_field.field_from_terms(z, self._exact_terms(z), self._P, f, J, D, True)
         return (f, J, D) if with_deformation else (f, J)
 
     def variational_field(self, y) -> np.ndarray:
@@ -322,16 +322,14 @@ class CompliantStance(_Phase):
         y = np.ascontiguousarray(y, dtype=float)
         out = np.empty(42)
         if not stance_field.table_variational(y, self._C, self._P, out):
-            f, J = self.linearization(y[:6])
-            out[:6] = f
-            out[6:] = (J @ y[6:].reshape(6, 6)).ravel()
+            stance_field.variational_from_terms(y, self._exact_terms(y), self._P, out)
         return out
 
-    def _exact_field(self, z, f, J, D, jacobian: bool) -> None:
-        """The compiled field with the posture terms of ``self.posture`` at z's phase (outside the
-        table's domain: the exact map's)."""
-        terms = self.posture.terms((z[0] - self.constraint.xi_start) / self.constraint.span, JACOBIAN_TERMS)
-        stance_field.field_from_terms(z, np.asarray(terms, dtype=float), self._P, f, J, D, jacobian)
+    def _exact_terms(self, z) -> np.ndarray:
+        """JACOBIAN_TERMS of ``self.posture`` at z's phase (outside the table's domain: the exact
+        map's), for the compiled field where the table does not cover the phase."""
+        phase = (z[0] - self.constraint.xi_start) / self.constraint.span
+        return np.asarray(self.posture.terms(phase, JACOBIAN_TERMS), dtype=float)
 
     # ----------------------------------------------------------------- guard
     def com_height(self, z) -> float:
