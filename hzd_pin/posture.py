@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import math
 from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
+from .chebyshev import series_at, series_point
 from .robot import FiveLinkRobot
 from .virtual_constraints import VirtualConstraint
 
@@ -113,30 +113,44 @@ class PostureMap:
     def flat_at(self, s) -> np.ndarray:
         """:meth:`flat` at many phases ``s`` (N,), (N, 37): the posture polynomials of all in one
         product each, then one Pinocchio pass per phase -- forward kinematics with ``v = dq/ds``,
-        ``a = d2q/ds2`` (inside ``centerOfMass``), the CoM, both feet relative to it, the centroidal
-        map and its variation (``dq``, ``ddq`` vanish on the root columns, so the products only see
-        the joints).  The CoM and the centroidal map are read through views of the ``Data``'s own
-        storage, which Pinocchio overwrites in place (fetching them anew per pass was a fifth of
-        its cost)."""
+        ``a = d2q/ds2`` (inside ``centerOfMass``), the CoM and both feet, the centroidal map and its
+        variation -- whose results are only copied out, and the arithmetic on them for all phases
+        at once (``dq``, ``ddq`` vanish on the root columns, so the products only see the joints).
+        The CoM and the centroidal map are read through views of the ``Data``'s own storage, which
+        Pinocchio overwrites in place (fetching them anew per pass was a fifth of its cost; the
+        per-pass subtractions and products, now done once, a third of the rest)."""
         model, data = self._model, self._data
         s = np.atleast_1d(np.asarray(s, dtype=float))
+        n = s.size
         powers = s[:, None] ** self._k  # (N, M + 1)
-        out = np.empty((s.size, 37))
+        out = np.empty((n, 37))
         out[:, 0:7], out[:, 7:14] = powers @ self._C.T, powers[:, :-1] @ self._C1.T
         out[:, 14:21] = powers[:, :-2] @ self._C2.T
+        Q, DQ, DDQ = out[:, 0:7], out[:, 7:14], out[:, 14:21]
         com, vcom, acom = data.com[0], data.vcom[0], data.acom[0]
         sigma, dsigma = data.Ag[_SIGMA_ROW], data.dAg[_SIGMA_ROW]
-        frames = [(fid, 21 + 6 * k) for k, fid in enumerate(self._foot_ids)]
-        for row in out:
-            q, dq, ddq = row[0:7], row[7:14], row[14:21]
-            pin.centerOfMass(model, data, q, dq, ddq, False)
-            for fid, j in frames:
-                row[j:j + 2] = (pin.updateFramePlacement(model, data, fid).translation - com)[::2]
-                row[j + 2:j + 4] = (pin.getFrameVelocity(model, data, fid, _WORLD).linear - vcom)[::2]
-                row[j + 4:j + 6] = (pin.getFrameClassicalAcceleration(model, data, fid, _WORLD).linear - acom)[::2]
+        centre = np.empty((n, 3, 3))  # the CoM's (position, velocity, acceleration)
+        feet = np.empty((n, 2, 3, 3))  # (stance, swing) x the same, of the foot
+        rows = np.empty((n, 2, 7))  # the centroidal map's sigma row and its variation's
+        placement, velocity, acceleration = pin.updateFramePlacement, pin.getFrameVelocity, \
+            pin.getFrameClassicalAcceleration
+        for k in range(n):
+            q, dq = Q[k], DQ[k]
+            pin.centerOfMass(model, data, q, dq, DDQ[k], False)
+            c = centre[k]
+            c[0], c[1], c[2] = com, vcom, acom
+            for foot, fid in zip(feet[k], self._foot_ids):
+                foot[0] = placement(model, data, fid).translation
+                foot[1] = velocity(model, data, fid, _WORLD).linear
+                foot[2] = acceleration(model, data, fid, _WORLD).linear
             pin.computeCentroidalMapTimeVariation(model, data, q, dq)
-            row[33], row[34] = sigma[2], dsigma[2]
-            row[35], row[36] = sigma @ dq, dsigma @ dq + sigma @ ddq
+            r = rows[k]
+            r[0], r[1] = sigma, dsigma
+        # rho, drho/ds, d2rho/ds2 of the stance then the swing foot, (x, z) of each
+        out[:, 21:33] = (feet - centre[:, None])[..., ::2].reshape(n, 12)
+        out[:, 33], out[:, 34] = rows[:, 0, 2], rows[:, 1, 2]
+        out[:, 35] = np.einsum("ni,ni->n", rows[:, 0], DQ)
+        out[:, 36] = np.einsum("ni,ni->n", rows[:, 1], DQ) + np.einsum("ni,ni->n", rows[:, 0], DDQ)
         return out
 
     def flat(self, s: float) -> np.ndarray:
@@ -226,7 +240,6 @@ class PostureTable:
         self.converged = converged
         self.values = values  # the exact map at the nodes' Lobatto points (None: a difference table)
         self._coeffs = coeffs  # (n_rows, nodes)
-        self._k = np.arange(self.nodes, dtype=float)
 
     def _near_fit(self, near: "PostureTable", rows, tol: float):
         """The table as ``near``'s plus the interpolant of the difference of the two exact maps
@@ -276,7 +289,8 @@ class PostureTable:
         u = (s - self._center) / self._half
         if not -1.0 <= u <= 1.0:
             return self.exact(s)
-        v = self._coeffs @ np.cos(self._k * np.arccos(u))
+        v = np.empty(self._coeffs.shape[0])
+        series_point(self._coeffs, u, v)
         return _unflatten(s, v)
 
     def covers(self, *s) -> bool:
@@ -284,25 +298,34 @@ class PostureTable:
         return bool(np.all(np.abs((np.asarray(s, dtype=float) - self._center) / self._half) <= 1.0))
 
     def terms(self, s: float, rows) -> list:
-        """Selected fields as plain floats: the integrators' fast path.  The coefficient rows of
-        each row selection are copied out once, keyed by the selection's contents (a slice made
-        afresh per call, ``STANCE_TERMS[:2]``, finds its block again)."""
+        """Selected fields as plain floats: the integrators' fast path (:meth:`_block`)."""
         u = (s - self._center) / self._half
         if not -1.0 <= u <= 1.0:
             return self.exact.terms(s, rows)
+        block = self._block(rows)
+        T = np.empty(block.shape[0])
+        series_point(block, u, T)
+        return T.tolist()
+
+    def _block(self, rows) -> np.ndarray:
+        """The coefficient rows of a row selection, copied out once per selection and keyed by its
+        contents (a slice made afresh per call, ``STANCE_TERMS[:2]``, finds its block again)."""
         key = np.asarray(rows).tobytes()
         block = self._blocks.get(key)
         if block is None:
-            block = self._blocks[key] = self._coeffs[rows]
-        return (block @ np.cos(self._k * math.acos(u))).tolist()
+            block = self._blocks[key] = np.ascontiguousarray(self._coeffs[rows])
+        return block
 
     def terms_at(self, s, rows) -> np.ndarray:
-        """Selected fields at many phases ``s`` (N,) in one matrix product, (len(rows), N)."""
+        """Selected fields at many phases ``s`` (N,), (len(rows), N): the table's series at all of them
+        in one compiled call (:func:`hzd_pin.chebyshev.series_at`), the exact map outside its domain."""
         s = np.asarray(s, dtype=float)
         u = (s - self._center) / self._half
         inside = np.abs(u) <= 1.0
+        if inside.all():
+            return series_at(self._block(rows), u)
         out = np.empty((len(rows), s.size))
-        out[:, inside] = self._coeffs[rows] @ np.cos(np.outer(self._k, np.arccos(u[inside])))
+        out[:, inside] = series_at(self._block(rows), u[inside])
         out[:, ~inside] = self.exact.terms_at(s[~inside], rows)
         return out
 

@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from . import ground as _ground
+from .chebyshev import series_point
 
 __all__ = ["parameters", "table_field", "table_variational", "field_from_terms", "variational_from_terms",
            "NORMAL_LAW_CODES"]
@@ -135,17 +136,7 @@ def _table_terms(z, C, P, T):
     u = ((z[0] - P[2]) / P[3] - P[0]) / half
     if not -1.0 <= u <= 1.0:
         return False
-    rows, nodes = C.shape
-    for r in range(rows):
-        T[r] = C[r, 0]
-    if nodes > 1:
-        t0, t1 = 1.0, u
-        for r in range(rows):
-            T[r] += C[r, 1] * u
-        for k in range(2, nodes):  # T_k = 2 u T_{k-1} - T_{k-2}
-            t0, t1 = t1, 2.0 * u * t1 - t0
-            for r in range(rows):
-                T[r] += C[r, k] * t1
+    series_point(C, u, T)
     return True
 
 

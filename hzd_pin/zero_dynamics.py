@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import stance_field
+from .chebyshev import series_at
 from .ground import CompliantGround, ExponentialNormal, HertzNormal, SilvaNormal
 from .posture import FOOT_TERMS, JACOBIAN_TERMS, OMEGA, PITCH_TERMS, STANCE_TERMS, SWING_TERMS, Posture, PostureCache, PostureMap, PostureTable, rotation
 from .robot import GRAVITY, FiveLinkRobot
@@ -406,10 +407,10 @@ class CompliantStanceBatch:
         tables = [p.posture for p in self.phases]
         if not all(isinstance(t, PostureTable) and t.domain == tables[0].domain for t in tables):
             raise ValueError("CompliantStanceBatch needs the phases' posture tables on one domain")
-        nk = max(t._k.size for t in tables)
+        nk = max(t.nodes for t in tables)
         self._coeffs = np.zeros((self.size, len(JACOBIAN_TERMS), nk))  # shorter tables padded with zeros
         for c, table in enumerate(tables):
-            self._coeffs[c, :, :table._k.size] = table._coeffs[JACOBIAN_TERMS]
+            self._coeffs[c, :, :table.nodes] = table._coeffs[JACOBIAN_TERMS]
         self._k = np.arange(nk, dtype=float)
         self._center, self._half = tables[0]._center, tables[0]._half
         self._xi0 = np.array([p.constraint.xi_start for p in self.phases])
@@ -789,11 +790,6 @@ PINNED_REACH, PINNED_MARGIN, PINNED_WIDENINGS, PINNED_FINE_DEGREE = 1.2, 0.005, 
 PINNED_NEWTON = 30  # at most this many Newton steps of tau(xi) = t (quadratic: 4-6 from the secant start)
 
 
-def _chebyshev_basis(u, size: int) -> np.ndarray:
-    """T_k(u) for k < size at the points u (N,) of [-1, 1], (N, size)."""
-    return np.cos(np.outer(np.arccos(np.clip(u, -1.0, 1.0)), np.arange(size)))
-
-
 def _with_antiderivatives(values, kept: int, half: float) -> np.ndarray:
     """The arcs' coefficient rows on one basis: the first ``kept`` of the Chebyshev series ``values``
     (rows, degree + 1) in u on an interval of half-width ``half``, then the antiderivatives of all of
@@ -808,7 +804,9 @@ def _rows_at(coefficients, center: float, half: float, x, rows=slice(None)) -> n
     """The series ``coefficients[rows]`` (in u = (x - center) / half, clipped to [-1, 1]) at the
     points ``x`` (N,): (len(rows), N), or (N,) for one row index."""
     u = (np.asarray(x, dtype=float) - center) / half
-    return coefficients[rows] @ _chebyshev_basis(np.atleast_1d(u), coefficients.shape[1]).T
+    if isinstance(rows, (int, np.integer)):
+        return series_at(coefficients[rows:rows + 1], u)[0]
+    return series_at(coefficients[rows], u)
 
 
 class PinnedArc:
@@ -977,7 +975,7 @@ class RigidStance(_Phase):
             except ValueError:  # beyond the leg's reach somewhere on the interval
                 return None
             w = transform @ (m * GRAVITY * xi * kappa)
-            V = L0 * L0 + 2.0 * half * (_chebyshev_basis(u, degree + 2) @ (_integration_matrix(degree + 1) @ w))  # L^2
+            V = L0 * L0 + 2.0 * half * series_at((_integration_matrix(degree + 1) @ w)[None], u)[0]  # L^2
             if not (np.all(np.isfinite(V)) and np.all(V > 0.0) and np.all(sign * kappa > 0.0)):
                 return None
             L = sign * np.sqrt(V)
