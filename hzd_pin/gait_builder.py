@@ -41,14 +41,19 @@ def _leggauss(points: int):
     return nodes, weights
 
 
+@functools.lru_cache(maxsize=64)
 def gauss_legendre_nodes(duration: float, panels: int = QUADRATURE_PANELS, points: int = QUADRATURE_ORDER):
     """Nodes and weights of composite Gauss-Legendre quadrature on ``[0, duration]``:
-    ``panels`` equal panels of ``points`` nodes each; ``(times, weights)``, both flat."""
+    ``panels`` equal panels of ``points`` nodes each; ``(times, weights)``, both flat and read-only
+    (made once per duration: most of a Jacobian's columns share the base point's phase durations;
+    it was ~2 % of a rigid Jacobian)."""
     nodes, weights = _leggauss(points)
     edges = np.linspace(0.0, duration, panels + 1)
     half = 0.5 * np.diff(edges)
     times = (0.5 * (edges[:-1] + edges[1:])[:, None] + half[:, None] * nodes).ravel()
-    return times, (half[:, None] * weights).ravel()
+    weights = (half[:, None] * weights).ravel()
+    times.flags.writeable = weights.flags.writeable = False
+    return times, weights
 
 
 def phase_work(runner: HybridRunner, phase, sol, duration: float, panels: int = QUADRATURE_PANELS,

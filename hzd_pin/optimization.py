@@ -41,6 +41,7 @@ only the flight segment (``x(z_f+)`` enters both phase normalisations, so it re-
 from __future__ import annotations
 
 import dataclasses
+import functools
 import multiprocessing
 import os
 import pickle
@@ -270,6 +271,17 @@ class OptimizationOptions:
             raise ParameterError(f"step must be a StepOptions, got {type(self.step).__name__}")
 
 
+@functools.lru_cache(maxsize=64)
+def _sample_times(duration: float):
+    """:meth:`GaitProblem._sample_times`, cached (most of a Jacobian's columns share the base
+    point's phase durations)."""
+    grid = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
+    nodes = gauss_legendre_nodes(duration, WORK_PANELS, WORK_POINTS)[0]
+    merged = np.sort(np.concatenate([grid, nodes]))
+    grid.flags.writeable = merged.flags.writeable = False
+    return grid, nodes, merged
+
+
 @dataclass(frozen=True)
 class Segment:
     """One phase integrated for a fixed duration, with everything the problem needs of it."""
@@ -415,7 +427,7 @@ class GaitProblem:
             else:
                 # integrated through the times _segment_from samples (the path grid and the work
                 # nodes, in one sorted list; the last is the end)
-                times = np.sort(np.concatenate(self._sample_times(duration)))
+                times = self._sample_times(duration)[2]
                 Y, dense, _, message = run.integrate_at(phase, np.asarray(z0, float), times, method, variational)
                 if Y is None:
                     return Segment(False, message)
@@ -431,7 +443,7 @@ class GaitProblem:
         phase = run.ssp if which == "ssp" else run.flight
         n = phase.dim
         try:
-            times, _ = self._sample_times(duration)
+            times = self._sample_times(duration)[0]
             values = self._path_constraints(run, which, dense(times)[:n])
             samples = self._cell_minima(which, values)
             positive, negative = phase_work(run, phase, dense, duration, WORK_PANELS, WORK_POINTS, exact=False)
@@ -443,9 +455,9 @@ class GaitProblem:
     def _sample_times(duration: float):
         """The times at which :meth:`_segment_from` samples a phase of ``duration``: the path
         constraints' grid (CONSTRAINT_CELLS x CELL_POINTS intervals) and the work quadrature's
-        nodes (:func:`phase_work`'s, WORK_PANELS x WORK_POINTS)."""
-        return np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1), \
-            gauss_legendre_nodes(duration, WORK_PANELS, WORK_POINTS)[0]
+        nodes (:func:`phase_work`'s, WORK_PANELS x WORK_POINTS); then both in one sorted array
+        (:meth:`_segment`'s output times).  Read-only, made once per duration."""
+        return _sample_times(float(duration))
 
     def _cell_minima(self, which: str, values) -> np.ndarray:
         """Rows of the path constraints from their values on the phase grid, (G+1, n_rows):
@@ -820,7 +832,7 @@ class GaitProblem:
             shares = [order[k::workers] for k in range(workers)]
             global _FORK_TASK
             _FORK_TASK = (self, x, base, variational, plan)  # inherited by the forked children
-            children = []
+            children, delivered = [], set()
             try:
                 # one BLAS thread per process while they share the columns (the children inherit
                 # the limit): OpenBLAS's own threads on top of the processes oversubscribe the cores
@@ -838,13 +850,14 @@ class GaitProblem:
                                           "computed in the main process", RuntimeWarning, stacklevel=2)
                             part = self._columns(x, base, share, variational, plan)
                         else:
+                            delivered.add(id(forked))  # exiting by itself (_received)
                             part, evaluations = part
                             self.evaluations += evaluations
                         columns.update(part)
             finally:
                 _FORK_TASK = None
                 for forked in children:  # after an exception here (e.g. Ctrl-C): no child outlives it
-                    if forked is not None:
+                    if forked is not None and id(forked) not in delivered:
                         child, pipe = forked
                         pipe.close()
                         if child.is_alive():
@@ -1015,14 +1028,18 @@ def _fork_columns(indices):
 
 def _received(child, pipe):
     """``(columns, evaluations)`` a forked child sent, or None if it ended first (the pipe ends
-    without them).  An exception while waiting (Ctrl-C) leaves the child to the caller, which
-    kills it: joining here would wait for its whole share."""
+    without them; the child is then joined).  A child that sent its columns is not waited for: it
+    is exiting, and multiprocessing reaps it at the next ``start()`` or at exit (measured, rigid cold
+    start on 2 processes: the joins, a forked copy's teardown of a few ms each, were 0.85 s of 29 s).
+    An exception while waiting (Ctrl-C) leaves the child to the caller, which kills it: joining here
+    would wait for its whole share."""
     try:
         part = pipe.recv()
     except (EOFError, OSError, pickle.UnpicklingError):
         part = None
     pipe.close()
-    child.join()
+    if part is None:
+        child.join()
     return part
 
 

@@ -796,8 +796,11 @@ def _with_antiderivatives(values, kept: int, half: float) -> np.ndarray:
     them in the interval's variable, vanishing at its start (one coefficient more: the kept rows are
     padded with a zero)."""
     values = np.asarray(values, dtype=float)
-    integrals = half * (values @ _integration_matrix(values.shape[1]).T)
-    return np.vstack([np.pad(values[:kept], ((0, 0), (0, 1))), integrals])
+    rows, size = values.shape
+    out = np.zeros((kept + rows, size + 1))  # (np.pad cost ~20 us, a tenth of a flight arc)
+    out[:kept, :size] = values[:kept]
+    out[kept:] = half * (values @ _integration_matrix(size).T)
+    return out
 
 
 def _rows_at(coefficients, center: float, half: float, x, rows=slice(None)) -> np.ndarray:
