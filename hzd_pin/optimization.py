@@ -832,7 +832,7 @@ class GaitProblem:
             shares = [order[k::workers] for k in range(workers)]
             global _FORK_TASK
             _FORK_TASK = (self, x, base, variational, plan)  # inherited by the forked children
-            children, delivered = [], set()
+            children = []
             try:
                 # one BLAS thread per process while they share the columns (the children inherit
                 # the limit): OpenBLAS's own threads on top of the processes oversubscribe the cores
@@ -850,14 +850,13 @@ class GaitProblem:
                                           "computed in the main process", RuntimeWarning, stacklevel=2)
                             part = self._columns(x, base, share, variational, plan)
                         else:
-                            delivered.add(id(forked))  # exiting by itself (_received)
                             part, evaluations = part
                             self.evaluations += evaluations
                         columns.update(part)
             finally:
                 _FORK_TASK = None
                 for forked in children:  # after an exception here (e.g. Ctrl-C): no child outlives it
-                    if forked is not None and id(forked) not in delivered:
+                    if forked is not None:
                         child, pipe = forked
                         pipe.close()
                         if child.is_alive():
@@ -1028,18 +1027,17 @@ def _fork_columns(indices):
 
 def _received(child, pipe):
     """``(columns, evaluations)`` a forked child sent, or None if it ended first (the pipe ends
-    without them; the child is then joined).  A child that sent its columns is not waited for: it
-    is exiting, and multiprocessing reaps it at the next ``start()`` or at exit (measured, rigid cold
-    start on 2 processes: the joins, a forked copy's teardown of a few ms each, were 0.85 s of 29 s).
-    An exception while waiting (Ctrl-C) leaves the child to the caller, which kills it: joining here
-    would wait for its whole share."""
+    without them).  An exception while waiting (Ctrl-C) leaves the child to the caller, which
+    kills it: joining here would wait for its whole share.  (Not joining a child that sent its
+    columns, so that the parent goes on during its teardown, was measured in session 25 and not
+    kept: rigid cold start on 2 processes 26.2 / 26.6 / 26.9 s against 27.8 / 22.5 / 19.9 s with the
+    join, alternated run by run.)"""
     try:
         part = pipe.recv()
     except (EOFError, OSError, pickle.UnpicklingError):
         part = None
     pipe.close()
-    if part is None:
-        child.join()
+    child.join()
     return part
 
 
