@@ -273,8 +273,11 @@ class OptimizationOptions:
 
 @functools.lru_cache(maxsize=64)
 def _sample_times(duration: float):
-    """:meth:`GaitProblem._sample_times`, cached (most of a Jacobian's columns share the base
-    point's phase durations)."""
+    """``(grid, nodes, both)``: the times at which :meth:`GaitProblem._segment_from` samples a phase
+    of ``duration`` -- the path constraints' grid (CONSTRAINT_CELLS x CELL_POINTS intervals) and the
+    work quadrature's nodes (:func:`phase_work`'s, WORK_PANELS x WORK_POINTS) -- and both in one
+    sorted array (:meth:`GaitProblem._segment`'s output times).  Read-only, made once per duration
+    (most of a Jacobian's columns share the base point's phase durations)."""
     grid = np.linspace(0.0, duration, CONSTRAINT_CELLS * CELL_POINTS + 1)
     nodes = gauss_legendre_nodes(duration, WORK_PANELS, WORK_POINTS)[0]
     merged = np.sort(np.concatenate([grid, nodes]))
@@ -427,7 +430,7 @@ class GaitProblem:
             else:
                 # integrated through the times _segment_from samples (the path grid and the work
                 # nodes, in one sorted list; the last is the end)
-                times = self._sample_times(duration)[2]
+                times = _sample_times(float(duration))[2]
                 Y, dense, _, message = run.integrate_at(phase, np.asarray(z0, float), times, method, variational)
                 if Y is None:
                     return Segment(False, message)
@@ -443,21 +446,13 @@ class GaitProblem:
         phase = run.ssp if which == "ssp" else run.flight
         n = phase.dim
         try:
-            times = self._sample_times(duration)[0]
+            times = _sample_times(float(duration))[0]
             values = self._path_constraints(run, which, dense(times)[:n])
             samples = self._cell_minima(which, values)
             positive, negative = phase_work(run, phase, dense, duration, WORK_PANELS, WORK_POINTS, exact=False)
             return Segment(True, "ok", z_end, samples, positive, negative, dense, phi)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return Segment(False, str(exc))
-
-    @staticmethod
-    def _sample_times(duration: float):
-        """The times at which :meth:`_segment_from` samples a phase of ``duration``: the path
-        constraints' grid (CONSTRAINT_CELLS x CELL_POINTS intervals) and the work quadrature's
-        nodes (:func:`phase_work`'s, WORK_PANELS x WORK_POINTS); then both in one sorted array
-        (:meth:`_segment`'s output times).  Read-only, made once per duration."""
-        return _sample_times(float(duration))
 
     def _cell_minima(self, which: str, values) -> np.ndarray:
         """Rows of the path constraints from their values on the phase grid, (G+1, n_rows):

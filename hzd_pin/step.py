@@ -19,6 +19,7 @@ Integrators come from a registry (``METHODS``); the defaults were chosen by
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from dataclasses import dataclass
 
@@ -132,6 +133,18 @@ def _pass_through(caught) -> None:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, registry=_PASSED_ON, source=w.source)
 
 
+@contextlib.contextmanager
+def _quietly():
+    """The recorded warnings of one integration, numpy's floating-point ones off.  Where the
+    trajectory blows up (a trial point of an optimization far from any gait) the right-hand side
+    overflows and LSODA gives up ("Unexpected istate in LSODA.", after a warning of its own): both
+    are that result's failure, not the user's business on stderr (they reached a study's log).  The
+    caller makes LSODA's warning part of its failed result and passes any other on (_pass_through)."""
+    with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        warnings.simplefilter("always")
+        yield caught
+
+
 class _BudgetExceeded(Exception):
     """Raised by a budgeted right-hand side; never leaves :func:`budgeted_solve_ivp`."""
 
@@ -169,14 +182,8 @@ def budgeted_solve_ivp(fun, t_span, y0, budget: int, option: str = "StepOptions.
     y0 = np.asarray(y0, dtype=float)
     counted, limit = _counted(fun, budget, y0.size)
     try:
-        # where the trajectory blows up (a trial point of an optimization far from any gait) the
-        # right-hand side overflows and LSODA gives up with "Unexpected istate in LSODA." after a
-        # UserWarning of its own: both are this result's failure, not the user's business on stderr
-        # (they reached a study's log), so numpy's floating-point warnings are off and LSODA's
-        # warning becomes the failed result's message; any other warning passes through
-        with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore",
-                                                                          divide="ignore"):
-            warnings.simplefilter("always")
+        # LSODA's warning becomes the failed result's message (_quietly)
+        with _quietly() as caught:
             sol = solve_ivp(counted, t_span, y0, **kwargs)
         _pass_through(caught)
         lsoda = [str(w.message) for w in caught if _is_lsoda_warning(w)]
@@ -214,10 +221,7 @@ def budgeted_odeint(fun, jac, y0, times, budget: int, rtol: float, atol, option:
     times = np.asarray(times, dtype=float)
     counted, limit = _counted(fun, budget, y0.size)
     try:
-        # as in budgeted_solve_ivp: a blown-up trial state is this result's failure, not a warning
-        with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore",
-                                                                          divide="ignore"):
-            warnings.simplefilter("always")
+        with _quietly() as caught:  # odeint's own warning: the failure's message below
             Y, info = odeint(counted, y0, times, Dfun=jac, tfirst=True, full_output=True, printmessg=False,
                              rtol=rtol, atol=atol, tcrit=times[-1:], mxstep=limit)
         _pass_through([w for w in caught if not issubclass(w.category, ODEintWarning)])
